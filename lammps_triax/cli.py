@@ -1,0 +1,100 @@
+"""Command line: ``lammps-triax <command> ...`` (also ``python -m lammps_triax``)."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import warnings
+from pathlib import Path
+
+from .validation import SpecError
+
+
+def _run(args) -> int:
+    from .engine.batch import run_program
+    return run_program(args.program, args.out, force=args.force, resume=args.resume, jobs=args.jobs,
+                       only=args.only, progress=not args.quiet)
+
+
+def _show(args) -> int:
+    from .program import load_program
+    prog = load_program(args.program)
+    for spec in prog.runs:
+        print(json.dumps(spec.to_dict(), indent=1) if args.full else
+              f"{spec.name}: n={spec.sample.n} {spec.sample.boundary} seed={spec.sample.seed} stages="
+              + ",".join(s.kind for s in spec.stages))
+    return 0
+
+
+def _plot(args) -> int:
+    from .plots import plot_run
+    for p in plot_run(args.run_dir, lab=args.lab, lab_dir=args.lab_dir, out=args.out):
+        print(p)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="lammps-triax", description=__doc__)
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("run", help="run every run of a program (TOML)")
+    r.add_argument("program", type=Path)
+    r.add_argument("--out", type=Path, default=Path("runs"), help="folder for the run folders (default: runs)")
+    r.add_argument("--force", action="store_true", help="overwrite complete runs")
+    r.add_argument("--resume", action="store_true", help="continue interrupted runs from their last completed stage")
+    r.add_argument("--jobs", type=int, default=1, help="runs in parallel (one LAMMPS process each)")
+    r.add_argument("--only", nargs="*", help="run only these run names")
+    r.add_argument("--quiet", action="store_true", help="no progress bars")
+    r.set_defaults(func=_run)
+
+    s = sub.add_parser("show", help="validate a program and list its runs")
+    s.add_argument("program", type=Path)
+    s.add_argument("--full", action="store_true")
+    s.set_defaults(func=_show)
+
+    p = sub.add_parser("plot", help="figures (PNG) of a finished run")
+    p.add_argument("run_dir", type=Path)
+    p.add_argument("--lab", help="lab test id to overlay (e.g. TMD8)")
+    p.add_argument("--lab-dir", type=Path, default=None, help="lab data folder (default ../shared/kfsdb)")
+    p.add_argument("--out", type=Path, default=None, help="folder for the PNGs (default RUN_DIR/figures)")
+    p.set_defaults(func=_plot)
+
+    for extra in _extensions():
+        extra(sub)
+    return ap
+
+
+def _extensions():
+    """Sub-commands contributed by other modules (each a function adding its sub-parser)."""
+    import importlib
+    out = []
+    for mod, fn in (("lammps_triax.engine.export", "add_cli"), ("lammps_triax.preparation", "add_cli"),
+                    ("lammps_triax.yade.harness", "add_cli"), ("lammps_triax.bench", "add_cli"),
+                    ("lammps_triax.discrepancy.pipeline", "add_cli")):
+        try:
+            out.append(getattr(importlib.import_module(mod), fn))
+        except (ImportError, AttributeError):
+            continue
+    return out
+
+
+def main(argv=None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    warnings.simplefilter("default")
+    try:
+        return int(args.func(args) or 0)
+    except SpecError as exc:
+        print(f"lammps-triax: error: {exc}", file=sys.stderr)
+        return 2
+    except Exception as exc:  # noqa: BLE001 - one clear line for run failures, traceback with -X dev
+        from .engine.driver import RunFailed
+        from .engine.runner import RunFolderError
+        if isinstance(exc, (RunFailed, RunFolderError, FileNotFoundError)):
+            print(f"lammps-triax: error: {exc}", file=sys.stderr)
+            return 1
+        raise
+
+
+if __name__ == "__main__":
+    sys.exit(main())

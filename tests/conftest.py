@@ -1,0 +1,36 @@
+import os
+import sys
+import warnings
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="session")
+def root() -> Path:
+    return ROOT
+
+
+def small_spec(name="t", n=250, mu_prep=0.3, stages=None, seed=1, **kw):
+    """A small periodic sample for tests (a few hundred spheres)."""
+    from lammps_triax.specs import Compress, Drained, Equilibrate, Output, RunSpec, Sample
+    stages = stages if stages is not None else (Compress(), Equilibrate(), Drained(rate=0.5, eps_a_end=0.03))
+    sample = kw.pop("sample", None) or Sample(n=n, mu_prep=mu_prep, seed=seed)
+    return RunSpec(name=name, sample=sample, stages=tuple(stages), output=kw.pop("output", Output(history_every=500)), **kw)
+
+
+@pytest.fixture(scope="session")
+def quick_runs(tmp_path_factory):
+    """A loose and a dense small drained run, shared by several tests (runs once per session)."""
+    from lammps_triax.engine.runner import run_spec
+    base = tmp_path_factory.mktemp("quick")
+    out = {}
+    for label, mu in (("loose", 0.51), ("dense", 0.0)):
+        from lammps_triax.specs import Compress, Drained, Equilibrate
+        spec = small_spec(label, n=300, mu_prep=mu,
+                          stages=(Compress(), Equilibrate(), Drained(rate=0.5, eps_a_end=0.05)))
+        run_spec(spec, base / label, progress=False)
+        out[label] = base / label
+    return out
