@@ -28,7 +28,7 @@ def _show(args) -> int:
 
 def _plot(args) -> int:
     from .plots import plot_run
-    for p in plot_run(args.run_dir, lab=args.lab, lab_dir=args.lab_dir, out=args.out):
+    for p in plot_run(args.run_dir, lab=args.lab, lab_dir=args.lab_dir, out=args.out, dumps=args.dumps):
         print(p)
     return 0
 
@@ -57,6 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lab", help="lab test id to overlay (e.g. TMD8)")
     p.add_argument("--lab-dir", type=Path, default=None, help="lab data folder (default ../shared/kfsdb)")
     p.add_argument("--out", type=Path, default=None, help="folder for the PNGs (default RUN_DIR/figures)")
+    p.add_argument("--dumps", action="store_true", help="also the fabric figure from the run's dumps (lammps_triax.analysis)")
     p.set_defaults(func=_plot)
 
     for extra in _extensions():

@@ -16,6 +16,12 @@ from .validation import SpecError, build, check_range, to_dict
 #: density is measured against the DEM's own limit void ratios.
 KFS_EMIN, KFS_EMAX = 0.677, 1.054
 
+#: stresses a spec may ask for (Pa): below 1 kPa is almost surely a value meant in kPa
+P_MIN, P_MAX = 1e3, 1e9
+#: what the range messages add, since the likeliest mistake is a unit
+UNIT_HINTS = {"Pa": "in Pa: 200 MPa is 200e6", "kPa": "in Pa: 200 kPa is 200e3", "m": "in m: 0.14 mm is 0.14e-3",
+              "kg/m3": "in kg/m3: quartz is 2650"}
+
 
 @dataclass(frozen=True)
 class Material:
@@ -28,15 +34,26 @@ class Material:
     eta: float = 0.25          # rolling moment cap coefficient: |Mr| ≤ η (r1 + r2)/2 Fn
     density: float = 2650.0    # kg/m³
     damping: float = 0.2       # local (Cundall) damping coefficient, as YADE NewtonIntegrator.damping
+    # model extensions (lammps_triax.contact; all off in the thesis baseline)
+    normal_model: Literal["hooke", "hertz"] = "hooke"   # hertz: Hertz normal + Mindlin tangential contact
+    hertz_p_ref: float = 200e3     # Pa: pressure at which the Hertz contact is as stiff as the linear one
+    surface_energy: float = 0.0    # J/m²: DMT adhesion, pull-off force 4π γ R_eff (needs normal_model 'hertz')
+    contact_damping: float = 0.0   # viscous damping ratio ζ of the normal contact: η_n = 2 ζ √(m_eff kn)
 
     def validate(self, prefix: str = "material") -> None:
-        check_range(f"{prefix}.Ec", self.Ec, 0, None, lo_open=True, unit=" Pa")
+        check_range(f"{prefix}.Ec", self.Ec, 1e5, 1e12, unit=" Pa", hint=UNIT_HINTS["Pa"])
         check_range(f"{prefix}.nu_c", self.nu_c, 0, 10, lo_open=True)
         check_range(f"{prefix}.friction", self.friction, 0, 5)
         check_range(f"{prefix}.beta", self.beta, 0, 10)
         check_range(f"{prefix}.eta", self.eta, 0, 5)
-        check_range(f"{prefix}.density", self.density, 0, None, lo_open=True, unit=" kg/m3")
+        check_range(f"{prefix}.density", self.density, 100.0, 30000.0, unit=" kg/m3", hint=UNIT_HINTS["kg/m3"])
         check_range(f"{prefix}.damping", self.damping, 0, 1, hi_open=True)
+        check_range(f"{prefix}.hertz_p_ref", self.hertz_p_ref, P_MIN, P_MAX, unit=" Pa", hint=UNIT_HINTS["kPa"])
+        check_range(f"{prefix}.surface_energy", self.surface_energy, 0, 1e4, unit=" J/m2")
+        check_range(f"{prefix}.contact_damping", self.contact_damping, 0, 2)
+        if self.surface_energy > 0 and self.normal_model != "hertz":
+            raise SpecError(f"{prefix}.surface_energy = {self.surface_energy} needs normal_model = 'hertz' "
+                            "(adhesion is the DMT model, Hertz contact plus a pull-off force)")
 
 
 @dataclass(frozen=True)
@@ -50,7 +67,7 @@ class Grading:
     basis: Literal["mass", "number"] = "mass"   # the curve is fraction passing by mass (sieve) or by number
 
     def validate(self, prefix: str = "grading") -> None:
-        check_range(f"{prefix}.d50", self.d50, 0, None, lo_open=True, unit=" m")
+        check_range(f"{prefix}.d50", self.d50, 1e-6, 0.05, unit=" m", hint=UNIT_HINTS["m"])
         check_range(f"{prefix}.Cu", self.Cu, 1.0, 10.0)
         check_range(f"{prefix}.scale", self.scale, 0, None, lo_open=True)
         check_range(f"{prefix}.n_classes", self.n_classes, 1, 50)
@@ -60,6 +77,35 @@ class Grading:
     @property
     def d50_dem(self) -> float:
         return self.d50 * self.scale
+
+
+@dataclass(frozen=True)
+class Walls:
+    """Six rigid planar walls (``sample.boundary = "walls"``; see templates/boundary_walls.j2).
+
+    Sphere–wall contact as in the study's YADE walls (both radii of the contact are the
+    sphere's): kn_wall = 2 Ec Ew r/(Ec + Ew) (Ew = Ec gives Ec r), ks_wall = νc kn_wall,
+    Coulomb friction ``friction``, no rolling resistance.  Stress-controlled walls move at
+    v = ½ L k (σ − σt)/σt (both walls of a side, so the side's strain rate is k (σ − σt)/σt),
+    capped by the stage's strain-rate cap and by ``max_velocity``.
+    """
+
+    Ec: Optional[float] = None            # wall modulus Ew (Pa); None: material.Ec (the study's walls)
+    friction: float = 0.0                 # sphere–wall friction coefficient (study: frictionless)
+    gain: Optional[float] = None          # servo gain k (1/s) of every stress-controlled wall; None: the stage's gain
+    max_velocity: Optional[float] = None  # cap on each wall's speed (m/s); None: only the stage's strain-rate cap
+    servo_every: int = 2                  # steps between updates of the wall speeds (the walls move every step;
+    #                                       a 10-step hold made gain 100 oscillate on 200 spheres, 5 did not)
+    inner_cutoff: float = 2.0             # in d50: spheres closer to a wall are left out of Z_inner, the
+    #                                       inner box for e_inner is the walls' box shrunk by this distance
+
+    def validate(self, prefix: str = "sample.walls") -> None:
+        check_range(f"{prefix}.Ec", self.Ec, 1e5, 1e15, unit=" Pa", hint=UNIT_HINTS["Pa"])
+        check_range(f"{prefix}.friction", self.friction, 0, 5)
+        check_range(f"{prefix}.gain", self.gain, 0, None, lo_open=True, unit=" 1/s")
+        check_range(f"{prefix}.max_velocity", self.max_velocity, 0, None, lo_open=True, unit=" m/s")
+        check_range(f"{prefix}.inner_cutoff", self.inner_cutoff, 0, 20)
+        check_range(f"{prefix}.servo_every", self.servo_every, 1, 1000)
 
 
 @dataclass(frozen=True)
@@ -75,17 +121,19 @@ class Sample:
     mu_prep: Optional[float] = None       # friction during isotropic compression (None: material.friction)
     target_e0: Optional[float] = None     # target void ratio after compression (needs calibration)
     target_rd: Optional[float] = None     # target relative density against the DEM limits (needs limits)
+    walls: Walls = field(default_factory=Walls)   # wall settings, used when boundary = "walls"
 
     def validate(self, prefix: str = "sample") -> None:
         check_range(f"{prefix}.n", self.n, 50, 2_000_000)
         check_range(f"{prefix}.side", self.side, 0, None, lo_open=True, unit=" m")
         check_range(f"{prefix}.cloud_solid_fraction", self.cloud_solid_fraction, 0.01, 0.40)
-        check_range(f"{prefix}.p0", self.p0, 0, None, lo_open=True, unit=" Pa")
+        check_range(f"{prefix}.p0", self.p0, P_MIN, P_MAX, unit=" Pa", hint=UNIT_HINTS["kPa"])
         check_range(f"{prefix}.mu_prep", self.mu_prep, 0, 5)
         check_range(f"{prefix}.target_e0", self.target_e0, 0.2, 3.0)
         check_range(f"{prefix}.target_rd", self.target_rd, -0.5, 1.5)
         if self.target_e0 is not None and self.target_rd is not None:
             raise SpecError(f"{prefix}: give target_e0 or target_rd, not both")
+        self.walls.validate(f"{prefix}.walls")
 
 
 @dataclass(frozen=True)
@@ -101,7 +149,7 @@ class Compress:
     max_steps: int = 2_000_000       # step budget: failing to settle within it is an error
 
     def validate(self, prefix: str) -> None:
-        check_range(f"{prefix}.p", self.p, 0, None, lo_open=True, unit=" Pa")
+        check_range(f"{prefix}.p", self.p, P_MIN, P_MAX, unit=" Pa", hint=UNIT_HINTS["kPa"])
         check_range(f"{prefix}.tol", self.tol, 0, 0.5, lo_open=True)
         check_range(f"{prefix}.unbalanced", self.unbalanced, 0, 1, lo_open=True)
         check_range(f"{prefix}.gain", self.gain, 0, None, lo_open=True, unit=" 1/s")
@@ -130,9 +178,23 @@ class Drained:
     def validate(self, prefix: str) -> None:
         check_range(f"{prefix}.rate", self.rate, 0, 10, lo_open=True, unit=" 1/s")
         check_range(f"{prefix}.eps_a_end", self.eps_a_end, 0, 0.6, lo_open=True)
-        check_range(f"{prefix}.cell_pressure", self.cell_pressure, 0, None, lo_open=True, unit=" Pa")
+        check_range(f"{prefix}.cell_pressure", self.cell_pressure, P_MIN, P_MAX, unit=" Pa", hint=UNIT_HINTS["kPa"])
         check_range(f"{prefix}.gain", self.gain, 0, None, lo_open=True, unit=" 1/s")
         check_range(f"{prefix}.max_rate", self.max_rate, 0, None, lo_open=True)
+
+
+#: how the two lateral sides of a constant-volume triaxial cell share the volume change:
+#: "equal_strain" scales x and y by the same factor √(H0/H) (the study's PeriTriaxController
+#: goals ε/2, ε/2, −ε; exact volume; works with every numerics.remap); "equal_stress" lets
+#: fix deform/pressure 'vol/balance/p' split it so that σxx = σyy (the lab's equal cell
+#: pressure on both sides; remap x only, see templates/boundary_periodic.j2).
+#: Default "equal_strain": it is the study's (and YADE's) method, so the thesis comparison and the
+#: YADE cross-check see the same kinematics, and it does not depend on the one-step stress
+#: extrapolation of vol/balance/p, which kicks a loose packing: 250 spheres, rows with p′ > 100 kPa,
+#: unbalanced force > 0.01 on 8 of 44 rows of a cyclic run (max 0.17), none of 292 with equal
+#: strains (max 0.002). Its cost: σxx ≠ σyy by the fabric of a small cell (250 spheres: 1–5 % on
+#: average, up to 8 %; vol/balance/p: ≤ 1.3 % on quasi-static rows; tests/test_undrained.py).
+Lateral = Literal["equal_strain", "equal_stress"]
 
 
 @dataclass(frozen=True)
@@ -142,14 +204,110 @@ class Undrained:
     kind: Literal["undrained"] = "undrained"
     rate: float = 0.08
     eps_a_end: float = 0.10
+    lateral: Lateral = "equal_strain"
 
     def validate(self, prefix: str) -> None:
         check_range(f"{prefix}.rate", self.rate, 0, 10, lo_open=True, unit=" 1/s")
         check_range(f"{prefix}.eps_a_end", self.eps_a_end, 0, 0.6, lo_open=True)
 
 
-Stage = Union[Compress, Equilibrate, Drained, Undrained]
-STAGE_TYPES: dict[str, type] = {c.__dataclass_fields__["kind"].default: c for c in (Compress, Equilibrate, Drained, Undrained)}
+#: liquefaction criteria of the cyclic stages (each with the stage's threshold):
+#: "p_drop"  1 − p′/p′0 ≥ ru_liq (initial liquefaction, p′ ≤ 0.05 p′0 at 0.95; the usual DEM measure)
+#: "r_u"     Δu/p′0 ≥ ru_liq with Δu = p′0 + q/3 − p′ (what a lab pore-pressure transducer shows)
+#: "eps_da"  double-amplitude axial strain ≥ eps_da_liq (peak-to-peak between reversals)
+#: DSS: "r_u" is (σ′v0 − σ′v)/σ′v0 and the strain criterion is "gamma_da"
+LiquefactionCriterion = Literal["p_drop", "r_u", "eps_da", "gamma_da"]
+
+
+def _check_stop_on(key: str, stop_on: tuple, allowed: tuple) -> None:
+    bad = [c for c in stop_on if c not in allowed]
+    if bad or not stop_on:
+        raise SpecError(f"{key}: {list(stop_on)!r} must be a non-empty list of {', '.join(map(repr, allowed))}")
+
+
+@dataclass(frozen=True)
+class Cyclic:
+    """Undrained cyclic triaxial (constant volume): the axial strain rate reverses each time |q| reaches q_amp.
+
+    Compression first.  The stage stops at the first criterion in ``stop_on`` (liquefaction) or
+    after ``max_cycles`` cycles (two reversals each); a leg that strains ``leg_max_strain`` without
+    |q| reaching q_amp fails the stage (the reversal budget).
+    """
+
+    kind: Literal["cyclic"] = "cyclic"
+    q_amp: float = 60e3              # Pa, deviator amplitude
+    rate: float = 0.001              # |axial strain rate| (1/s), the study's value
+    max_cycles: int = 100
+    ru_liq: float = 0.95             # threshold of "p_drop" and "r_u"
+    eps_da_liq: float = 0.05         # threshold of "eps_da"
+    stop_on: tuple[LiquefactionCriterion, ...] = ("p_drop", "eps_da")
+    halt_every: int = 10             # steps between reversal/liquefaction checks (fix halt)
+    leg_max_strain: float = 0.10     # reversal budget: axial strain of one leg
+    lateral: Lateral = "equal_strain"
+
+    def validate(self, prefix: str) -> None:
+        check_range(f"{prefix}.q_amp", self.q_amp, P_MIN, P_MAX, unit=" Pa", hint=UNIT_HINTS["kPa"])
+        check_range(f"{prefix}.rate", self.rate, 0, 10, lo_open=True, unit=" 1/s")
+        check_range(f"{prefix}.max_cycles", self.max_cycles, 1, 100_000)
+        check_range(f"{prefix}.ru_liq", self.ru_liq, 0, 1, lo_open=True)
+        check_range(f"{prefix}.eps_da_liq", self.eps_da_liq, 0, 0.5, lo_open=True)
+        check_range(f"{prefix}.halt_every", self.halt_every, 1, 1_000_000)
+        check_range(f"{prefix}.leg_max_strain", self.leg_max_strain, 0, 0.6, lo_open=True)
+        _check_stop_on(f"{prefix}.stop_on", self.stop_on, ("p_drop", "r_u", "eps_da"))
+        if "eps_da" in self.stop_on and self.leg_max_strain <= self.eps_da_liq:
+            raise SpecError(f"{prefix}.leg_max_strain = {self.leg_max_strain} must exceed eps_da_liq = "
+                            f"{self.eps_da_liq}, else a liquefying leg fails on its budget before the criterion")
+
+
+@dataclass(frozen=True)
+class DSS:
+    """Cyclic simple shear in a triclinic periodic cell: tilt xz at a shear strain rate, reversed at |τ| = τ_amp.
+
+    ``vertical = "height"``: the cell does not change size (constant volume, the undrained DSS);
+    r_u = (σ′v0 − σ′v)/σ′v0.  ``vertical = "stress"``: σzz is held by a servo (drained), r_u = 0.
+    """
+
+    kind: Literal["dss"] = "dss"
+    tau_amp: float = 20e3            # Pa, shear stress amplitude
+    rate: float = 0.001              # |shear strain rate| dγ/dt (1/s), γ = Δxz / H
+    vertical: Literal["height", "stress"] = "height"
+    sigma_v: Optional[float] = None  # Pa, held vertical stress for vertical = "stress"; None: σzz at stage start
+    gain: float = 100.0              # vertical servo gain (1/s) for vertical = "stress"
+    max_rate: float = 1.0
+    max_cycles: int = 100
+    ru_liq: float = 0.95
+    gamma_da_liq: float = 0.075      # double-amplitude shear strain (3.75 % single amplitude)
+    stop_on: tuple[LiquefactionCriterion, ...] = ("r_u", "gamma_da")
+    halt_every: int = 10
+    leg_max_strain: float = 0.20     # reversal budget: shear strain of one leg
+    relax_steps: int = 10_000        # first bring the cell's shear stresses to 0 (drained, at sigma_v or p0)
+    relax_gain: float = 20.0         # that servo's gain (1/s)
+
+    def validate(self, prefix: str) -> None:
+        check_range(f"{prefix}.relax_steps", self.relax_steps, 0, 10_000_000)
+        check_range(f"{prefix}.relax_gain", self.relax_gain, 0, None, lo_open=True, unit=" 1/s")
+        check_range(f"{prefix}.tau_amp", self.tau_amp, P_MIN, P_MAX, unit=" Pa", hint=UNIT_HINTS["kPa"])
+        check_range(f"{prefix}.rate", self.rate, 0, 10, lo_open=True, unit=" 1/s")
+        check_range(f"{prefix}.sigma_v", self.sigma_v, P_MIN, P_MAX, unit=" Pa", hint=UNIT_HINTS["kPa"])
+        check_range(f"{prefix}.gain", self.gain, 0, None, lo_open=True, unit=" 1/s")
+        check_range(f"{prefix}.max_rate", self.max_rate, 0, None, lo_open=True)
+        check_range(f"{prefix}.max_cycles", self.max_cycles, 1, 100_000)
+        check_range(f"{prefix}.ru_liq", self.ru_liq, 0, 1, lo_open=True)
+        check_range(f"{prefix}.gamma_da_liq", self.gamma_da_liq, 0, 1, lo_open=True)
+        check_range(f"{prefix}.halt_every", self.halt_every, 1, 1_000_000)
+        check_range(f"{prefix}.leg_max_strain", self.leg_max_strain, 0, 1, lo_open=True)
+        _check_stop_on(f"{prefix}.stop_on", self.stop_on, ("r_u", "gamma_da"))
+        if self.vertical == "stress" and "r_u" in self.stop_on:
+            raise SpecError(f"{prefix}.stop_on: 'r_u' needs vertical = 'height' (a drained DSS holds σ′v, r_u = 0); "
+                            "use stop_on = ['gamma_da']")
+        if "gamma_da" in self.stop_on and self.leg_max_strain <= self.gamma_da_liq:
+            raise SpecError(f"{prefix}.leg_max_strain = {self.leg_max_strain} must exceed gamma_da_liq = "
+                            f"{self.gamma_da_liq}")
+
+
+Stage = Union[Compress, Equilibrate, Drained, Undrained, Cyclic, DSS]
+STAGE_TYPES: dict[str, type] = {c.__dataclass_fields__["kind"].default: c
+                                for c in (Compress, Equilibrate, Drained, Undrained, Cyclic, DSS)}
 
 
 def register_stage(cls) -> type:
@@ -166,7 +324,9 @@ class Numerics:
     skin_factor: float = 0.1         # neighbour skin = skin_factor · d_max
     inertial_warn: float = 1e-3      # warn when I = ε̇ d50 √(ρ/p′) exceeds this
     inertial_max: float = 1e-2       # refuse a stage whose nominal I exceeds this
-    remap: Literal["x", "v"] = "x"   # periodic-cell kinematics (see templates/boundary_periodic.j2)
+    # periodic-cell kinematics: "affine" = YADE's (particles carry the cell's velocity field, local
+    # damping on the fluctuation; lammps_triax.engine.kinematics), "x"/"v" = fix deform remap x/v
+    remap: Literal["x", "v", "affine"] = "affine"
     neigh_style: Literal["bin", "nsq"] = "nsq"   # nsq keeps contact ownership fixed (see engine.plan.atom_id)
     max_overlap: float = 0.15        # guard: largest overlap / smaller radius of its contact
     ke_jump: float = 1e3             # guard: kinetic energy may not grow by more than this factor per chunk
@@ -185,12 +345,13 @@ class Numerics:
 @dataclass(frozen=True)
 class Output:
     history_every: int = 1000        # steps between history rows
-    dump_every: int = 0              # steps between dumps (0: no dumps)
+    dump_every: Optional[int] = None  # steps between dumps (None, i.e. key left out: no dumps)
     restart_each_stage: bool = True
 
     def validate(self, prefix: str = "output") -> None:
         check_range(f"{prefix}.history_every", self.history_every, 1, None)
-        check_range(f"{prefix}.dump_every", self.dump_every, 0, None)
+        check_range(f"{prefix}.dump_every", self.dump_every, 1, None,
+                    hint="steps between dumps; leave the key out for no dumps")
 
 
 def default_stages() -> tuple:
@@ -218,6 +379,15 @@ class RunSpec:
             raise SpecError(f"{prefix or 'run'}.stages: at least one stage is needed")
         if self.stages[0].kind != "compress":
             raise SpecError(f"{prefix or 'run'}.stages[0]: the first stage must be 'compress' (got '{self.stages[0].kind}')")
+
+    def check(self) -> None:
+        """Validate every part as loading a program does (for specs built in Python); raises SpecError."""
+        for name in ("material", "grading", "sample", "numerics", "output"):
+            getattr(self, name).validate(name)
+        for i, st in enumerate(self.stages):
+            if hasattr(st, "validate"):
+                st.validate(f"stages[{i}]")
+        self.validate()
 
     def to_dict(self) -> dict:
         return to_dict(self)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import numbers
 import types
 import typing
 from typing import Any, get_args, get_origin, get_type_hints
@@ -102,16 +103,29 @@ def build(cls, data: dict, prefix: str = ""):
     return obj
 
 
-def check_range(key: str, value, lo=None, hi=None, lo_open=False, hi_open=False, unit: str = "") -> None:
-    """Raise SpecError unless lo (<|≤) value (<|≤) hi."""
+def _num(x) -> str:
+    return f"{x:g}" if isinstance(x, float) else str(x)
+
+
+def check_range(key: str, value, lo=None, hi=None, lo_open=False, hi_open=False, unit: str = "",
+                hint: str = "") -> None:
+    """Raise SpecError unless lo (<|≤) value (<|≤) hi (``hint`` is appended, e.g. the expected unit).
+
+    Also refuses non-numbers, so that specs built in Python (not from TOML) get the same message.
+    """
     if value is None:
         return
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise SpecError(f"{key}: expected a number, got {type(value).__name__} {value!r}")
+    if value != value:
+        raise SpecError(f"{key}: expected a number, got NaN")
     bad = (lo is not None and (value <= lo if lo_open else value < lo)) or \
           (hi is not None and (value >= hi if hi_open else value > hi))
     if bad:
-        lo_s = "" if lo is None else f"{lo}{' <' if lo_open else ' ≤'} "
-        hi_s = "" if hi is None else f" {'<' if hi_open else '≤'} {hi}"
-        raise SpecError(f"{key} = {value}{unit} is out of range: allowed {lo_s}{key.split('.')[-1]}{hi_s}")
+        lo_s = "" if lo is None else f"{_num(lo)}{' <' if lo_open else ' ≤'} "
+        hi_s = "" if hi is None else f" {'<' if hi_open else '≤'} {_num(hi)}"
+        raise SpecError(f"{key} = {value}{unit} is out of range: allowed {lo_s}{key.split('.')[-1]}{hi_s}"
+                        + (f" ({hint})" if hint else ""))
 
 
 def to_dict(obj) -> Any:

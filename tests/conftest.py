@@ -34,3 +34,11 @@ def quick_runs(tmp_path_factory):
         run_spec(spec, base / label, progress=False)
         out[label] = base / label
     return out
+
+
+@pytest.fixture(scope="session")
+def analysis_runs(tmp_path_factory):
+    """analysis_runs(kind) → a small run with dumps at every history row (tests/analysis_runs.py),
+    kind one of drained, undrained, cyclic, walls; each made once per session, when first asked for."""
+    from analysis_runs import RunCache
+    return RunCache(tmp_path_factory.mktemp("analysis"))

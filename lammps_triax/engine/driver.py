@@ -20,18 +20,21 @@ from typing import Callable, Optional
 import numpy as np
 
 from .._mpi import lammps_module, mpi_rank_size
-from .plan import RunPlan, StagePlan, write_cloud_data
+from . import kinematics
+from .plan import STATE_VARS, RunPlan, StagePlan, write_cloud_data
 from .render import render_after_chunk, render_save_stage, render_setup, render_stage_begin, render_stage_end
 
 
 class RunFailed(RuntimeError):
     """A stage stopped: lost atoms, NaN, a servo that never converged, a blown-up contact."""
 
-    def __init__(self, stage: Optional[StagePlan], reason: str):
+    def __init__(self, stage: Optional[StagePlan], reason: str, step: Optional[int] = None):
         self.stage = stage
         self.reason = reason
+        self.step = step      # the step the failure was detected at (None: unknown)
         where = f"stage {stage.index} ({stage.label})" if stage else "setup"
-        super().__init__(f"{where} failed: {reason}")
+        at = f" at step {step}" if step is not None else ""
+        super().__init__(f"{where} failed{at}: {reason}")
 
 
 @contextlib.contextmanager
@@ -44,7 +47,6 @@ def working_directory(path: Path):
         os.chdir(old)
 
 
-STATE_VARS = ("eps_a", "eps_v", "e", "p", "q", "sxx", "syy", "szz", "Z", "Zm", "ub")
 
 
 @dataclass
@@ -59,7 +61,7 @@ class StageResult:
 class LammpsSession:
     """One LAMMPS instance running one plan in a run folder (the folder is the cwd while it runs)."""
 
-    def __init__(self, plan: RunPlan, run_dir: Path, log_name: str = "log.lammps"):
+    def __init__(self, plan: RunPlan, run_dir: Path, log_name: str = "log.lammps", log_append: bool = False):
         self.plan = plan
         self.run_dir = Path(run_dir)
         self.ctx = plan.context()
@@ -69,7 +71,10 @@ class LammpsSession:
         self.rank, self.size = mpi_rank_size()
         lm = lammps_module()
         with working_directory(self.run_dir):
-            self.lmp = lm.lammps(cmdargs=["-log", log_name, "-screen", "none", "-nocite"])
+            # a resumed run appends to the log of the interrupted one instead of overwriting it
+            self.lmp = lm.lammps(cmdargs=["-log", "none" if log_append else log_name, "-screen", "none", "-nocite"])
+            if log_append:
+                self.lmp.command(f"log {log_name} append")
         self._input = self.run_dir / "input.lmp"
 
     # -- low level -------------------------------------------------------------------
@@ -106,7 +111,9 @@ class LammpsSession:
 
     def run_stage(self, stage: StagePlan, progress: Optional[Callable[[StagePlan, int, dict], None]] = None) -> StageResult:
         t0 = time.perf_counter()
-        self.execute(render_stage_begin(stage, self.ctx))
+        self._stage_execute(stage, render_stage_begin(stage, self.ctx))
+        # remap = affine: the stage's per-atom kinematics forces come from a Python callback
+        self._kinematics = kinematics.attach(self.lmp, self.ctx)
         s0 = self.step()
         s1 = s0 + stage.budget
         first = True
@@ -120,7 +127,7 @@ class LammpsSession:
             try:
                 self.execute(f"run {n} start {s0} stop {s1} {opts}")
             except Exception as exc:  # LAMMPS errors (fix halt, lost atoms, ...) arrive as exceptions
-                raise RunFailed(stage, _lammps_message(exc)) from None
+                raise RunFailed(stage, _lammps_message(exc), self._step_or_none()) from None
             first = False
             if after:
                 self.execute(after)
@@ -132,27 +139,49 @@ class LammpsSession:
                 break
         if self.var("done") <= 0.5:
             st = self.state()
-            raise RunFailed(stage, f"did not reach its end criterion within {stage.budget} steps "
-                                   f"(servo never converged? sxx, syy, szz = {st['sxx']:.4g}, {st['syy']:.4g}, "
-                                   f"{st['szz']:.4g} Pa, unbalanced force {st['ub']:.3g})")
+            raise RunFailed(stage, f"did not reach its end criterion within its budget of {stage.budget} steps "
+                                   f"(stages[{stage.index - 1}].max_steps; servo never converged? sxx, syy, szz = "
+                                   f"{st['sxx']:.4g}, {st['syy']:.4g}, {st['szz']:.4g} Pa, unbalanced force "
+                                   f"{st['ub']:.3g})", self.step())
         state = self.state()
         steps = self.step() - s0
-        self.execute(render_stage_end(stage, self.ctx))
-        self.execute(render_save_stage(stage, self.ctx))
+        self._stage_execute(stage, render_stage_end(stage, self.ctx))
+        self._stage_execute(stage, render_save_stage(stage, self.ctx))
         return StageResult(stage.index, stage.label, steps, time.perf_counter() - t0, state)
 
+    def _step_or_none(self) -> Optional[int]:
+        """The current step, also after a LAMMPS error (None if LAMMPS cannot tell)."""
+        with contextlib.suppress(Exception):
+            return self.step()
+        return None
+
+    def _stage_execute(self, stage: StagePlan, text: str) -> None:
+        try:
+            self.execute(text)
+        except Exception as exc:  # noqa: BLE001 - a LAMMPS error in a stage's begin/end blocks
+            raise RunFailed(stage, _lammps_message(exc), self._step_or_none()) from None
+
     def _guards(self, stage: StagePlan, ke_ref: Optional[float]) -> Optional[float]:
-        """Checks the deck cannot make cheaply: overlap size and kinetic-energy jumps."""
-        p = self.var("p")
-        if not math.isfinite(p):
-            raise RunFailed(stage, f"mean stress is {p}")
-        ov = self.max_overlap_ratio()
+        """Checks the deck cannot make cheaply: NaN, lost atoms, overlap size and kinetic-energy jumps."""
+        step = self.step()
+        for name in ("p", "q", "e", "ke"):
+            v = self.var(name)
+            if not math.isfinite(v):
+                raise RunFailed(stage, f"{name} is {v}: the state blew up (time step or loading too large?)", step)
+        natoms = self.lmp.get_natoms()
+        if natoms != self.plan.n:  # thermo_modify lost error catches this on thermo steps too
+            raise RunFailed(stage, f"lost atoms: {natoms} of {self.plan.n} left", step)
+        # the overlap check reads this rank's atoms only; under MPI every rank must take the same
+        # decision, so it runs in serial runs only (the NaN and kinetic-energy checks are global)
+        ov = self.max_overlap_ratio() if self.size == 1 else 0.0
         if ov > self.max_overlap:
-            raise RunFailed(stage, f"largest overlap is {ov:.3g} of the smaller radius of its contact (limit {self.max_overlap}): "
-                                   "the time step or the loading is too large")
+            raise RunFailed(stage, f"largest overlap is {ov:.3g} of the smaller radius of its contact (limit "
+                                   f"numerics.max_overlap = {self.max_overlap}): the time step or the loading is too large",
+                            step)
         ke = self.var("ke")
         if ke_ref is not None and ke_ref > 0 and ke > self.ke_jump * ke_ref and ke > 1e-12:
-            raise RunFailed(stage, f"kinetic energy jumped from {ke_ref:.3g} J to {ke:.3g} J in one chunk")
+            raise RunFailed(stage, f"kinetic energy jumped from {ke_ref:.3g} J to {ke:.3g} J in one chunk (more than "
+                                   f"numerics.ke_jump = {self.ke_jump:g} times its largest value so far)", step)
         return ke if ke_ref is None else max(ke_ref, ke)
 
     def max_overlap_ratio(self) -> float:
@@ -176,6 +205,23 @@ class LammpsSession:
         return float(np.max((r1[ok] + r2[ok] - dist[ok]) / np.minimum(r1[ok], r2[ok])))
 
 
+#: what a LAMMPS error usually means in a DEM triaxial run (appended to its message)
+_LAMMPS_HINTS = {
+    "Lost atoms": "particles flew out of the cell: the time step or the loading rate is too large",
+    "Final box dimension": "the cell collapsed: the loading rate or the stage length is too large",
+    "Out of range atoms": "the state blew up: the time step or the loading rate is too large",
+    "Non-numeric variable value": "a measured value is NaN: the state blew up (time step or loading rate too large?)",
+    "fix-id guard ": "a stress or the kinetic energy is NaN: the state blew up (time step or loading rate too large?)",
+    # templates/cycling.j2
+    "cy_leg_budget": "a cyclic loading leg used its whole reversal budget (leg_max_strain) without the load "
+                     "reaching the amplitude: the sample cannot carry it any more; add the strain criterion to "
+                     "stop_on, or raise leg_max_strain, or lower the amplitude",
+}
+
+
 def _lammps_message(exc: Exception) -> str:
-    msg = str(exc).strip()
-    return msg.replace("\n", " ")
+    msg = str(exc).strip().replace("\n", " ")
+    for key, hint in _LAMMPS_HINTS.items():
+        if key in msg:
+            return f"{msg} ({hint})"
+    return msg

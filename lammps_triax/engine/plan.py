@@ -22,14 +22,19 @@ import numpy as np
 
 from .. import __version__
 from ..cloud import random_cloud
-from ..contact import PairParams, all_pairs, critical_time_step
+from ..contact import (PairParams, WallParams, all_pairs, critical_time_step, extend_pairs, stiffness_factor,
+                       wall_params)
 from ..psd import SizeClasses, size_classes
 from ..specs import RunSpec
 from ..validation import SpecError
 
 DT_MAX_FACTOR = 0.5
 HISTORY_COLUMNS = ("step", "time_s", "stage", "eps_a", "eps_v", "e", "p_kPa", "q_kPa", "sxx_kPa", "syy_kPa",
-                   "szz_kPa", "Z", "Zm", "I", "ub", "du_kPa", "r_u")
+                   "szz_kPa", "Z", "Zm", "I", "ub", "du_kPa", "r_u", "Z_inner", "e_inner")
+
+
+#: stage-end state recorded in run.json (LAMMPS equal-style variables of setup.lmp.j2)
+STATE_VARS = ("eps_a", "eps_v", "e", "p", "q", "sxx", "syy", "szz", "Z", "Zm", "ub", "Z_inner", "e_inner")
 
 
 def inertial_number(rate: float, d50: float, density: float, p: float) -> float:
@@ -68,6 +73,7 @@ class RunPlan:
     pairs: list[PairParams]
     stages: list[StagePlan]
     warnings: list[str] = field(default_factory=list)
+    walls: Optional["WallPlan"] = None     # boundary = "walls" only
 
     @property
     def n(self) -> int:
@@ -93,16 +99,60 @@ class RunPlan:
             "d50": self.d50,
             "solid_volume": self.classes.solid_volume(),
             "history_every": s.output.history_every,
-            "dump_every": s.output.dump_every,
+            "dump_every": s.output.dump_every or 0,   # 0: no dumps (the templates test every > 0)
             "guard_every": min(s.output.history_every, s.numerics.check_every),
             "thermo_every": s.numerics.check_every,
             "remap": s.numerics.remap,
+            # remap = affine: the per-atom forces of templates/kinematics.j2 come from the Python
+            # driver's callback (fix external); render_deck switches to atom-style variables
+            "affine_forces": "callback",
             "columns": HISTORY_COLUMNS,
+            "state_vars": STATE_VARS,
             "n": self.n,
             "restart_file": None,
             "neigh_style": s.numerics.neigh_style,
             "restart_each_stage": s.output.restart_each_stage,
+            "walls": self.walls,
         }
+
+
+@dataclass
+class WallPlan:
+    """The six walls as the templates see them (``ctx.walls``; see templates/boundary_walls.j2)."""
+
+    params: list[WallParams]      # sphere–wall contact per atom type
+    Ew: float                     # wall modulus (Pa)
+    inner_cutoff: float           # m: distance from the walls left out of Z_inner / e_inner
+    max_velocity: Optional[float]  # m/s cap on each wall's speed (None: strain-rate cap only)
+    servo_every: int              # steps between updates of the wall speeds
+    gain: Optional[float]         # 1/s: walls.gain (None: each stage's own gain)
+    restart_margin: float = 0.5   # a restart's box is the walls' box widened by this × L on every side
+
+    @staticmethod
+    def walls_from_restart_box(lo, hi, margin: float = 0.5):
+        """The walls' (lo, hi) from a restart's box: box = walls widened by margin·L per side."""
+        lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+        inset = margin * (hi - lo) / (1 + 2 * margin)
+        return lo + inset, hi - inset
+
+    @property
+    def kn_max(self) -> float:
+        return max(w.kn for w in self.params)
+
+
+def wall_plan(spec: RunSpec, classes: SizeClasses) -> Optional[WallPlan]:
+    if spec.sample.boundary != "walls":
+        return None
+    w, m = spec.sample.walls, spec.material
+    for i, st in enumerate(spec.stages):
+        if st.kind == "dss":
+            raise SpecError(f"stages[{i}].kind = 'dss': simple shear tilts a periodic cell; use sample.boundary = "
+                            "'periodic' (rigid walls run compress, equilibrate, drained, undrained and cyclic)")
+    if len(classes.radii) > 30:  # one LAMMPS group per size class for the wall contacts; LAMMPS has 32 groups
+        raise SpecError(f"grading.n_classes = {len(classes.radii)}: rigid walls allow at most 30 size classes")
+    Ew = m.Ec if w.Ec is None else w.Ec
+    return WallPlan(wall_params(list(classes.radii), m.Ec, Ew, m.nu_c, w.friction), Ew,
+                    w.inner_cutoff * spec.grading.d50_dem, w.max_velocity, w.servo_every, w.gain)
 
 
 def prep_friction(spec: RunSpec) -> float:
@@ -125,11 +175,22 @@ def cloud_side(spec: RunSpec, classes: SizeClasses) -> float:
     return side
 
 
+def max_pressure(spec: RunSpec) -> float:
+    """Largest confining pressure any stage asks for (Pa)."""
+    ps = [spec.sample.p0] + [getattr(st, a) for st in spec.stages for a in ("p", "cell_pressure")
+                             if getattr(st, a, None) is not None]
+    return float(max(ps))
+
+
 def time_step(spec: RunSpec, classes: SizeClasses) -> tuple[float, float]:
     m = spec.material
     r = classes.radii
     m_min = m.density * 4.0 / 3.0 * math.pi * float(r.min()) ** 3
     kn_max = 2.0 * m.Ec * float(r.max()) / 2.0  # 2 Ec R_eff with r1 = r2 = r_max
+    kn_max *= stiffness_factor(m, max_pressure(spec))  # Hertz contacts stiffen with load (1 for the linear law)
+    walls = wall_plan(spec, classes)
+    if walls is not None:  # a wall stiffer than the grains (Ew > Ec) sets the step
+        kn_max = max(kn_max, walls.kn_max)
     scale = critical_time_step(m_min, kn_max)
     if spec.numerics.dt is not None:
         if spec.numerics.dt > DT_MAX_FACTOR * scale:
@@ -141,6 +202,7 @@ def time_step(spec: RunSpec, classes: SizeClasses) -> tuple[float, float]:
 
 def build_plan(spec: RunSpec) -> RunPlan:
     """Derive everything a run needs; raises SpecError on anything that cannot run."""
+    spec.check()  # specs built in Python get the same checks as programs
     g, s, mat, num = spec.grading, spec.sample, spec.material, spec.numerics
     if s.target_e0 is not None or s.target_rd is not None:
         if s.mu_prep is not None:
@@ -151,12 +213,19 @@ def build_plan(spec: RunSpec) -> RunPlan:
     side = cloud_side(spec, classes)
     dt, scale = time_step(spec, classes)
     pairs = all_pairs(list(classes.radii), mat.Ec, mat.nu_c, mat.friction, mat.beta, mat.eta)
+    pairs = extend_pairs(pairs, list(classes.radii), mat, g.d50_dem)  # Hertz, DMT, dashpots if switched on
     positions = random_cloud(classes.per_particle_diameters(), side, s.seed, periodic=s.boundary == "periodic")
     msgs: list[str] = []
     stages = [_stage_plan(i, st, spec, dt, msgs) for i, st in enumerate(spec.stages, start=1)]
+    walls = wall_plan(spec, classes)
+    if walls is not None:  # the wall servo's gain and speed cap, as run (and logged in run.json)
+        for sp in stages:
+            if "gain" in sp.params:
+                sp.params["gain"] = s.walls.gain or sp.params["gain"]
+                sp.params["max_velocity"] = walls.max_velocity
     for w in msgs:
         warnings.warn(w, stacklevel=2)
-    return RunPlan(spec, classes, side, positions, dt, scale, pairs, stages, msgs)
+    return RunPlan(spec, classes, side, positions, dt, scale, pairs, stages, msgs, walls)
 
 
 def _check_rate(key: str, rate: float, p: float, spec: RunSpec, msgs: list[str]) -> None:
@@ -167,6 +236,27 @@ def _check_rate(key: str, rate: float, p: float, spec: RunSpec, msgs: list[str])
                         f"{rate * spec.numerics.inertial_max / I:.4g} 1/s")
     if I > spec.numerics.inertial_warn:
         msgs.append(f"{key}: inertial number I = {I:.3g} > {spec.numerics.inertial_warn} (not quasi-static)")
+
+
+#: critical-state friction angle of the study's calibrated material: drained compression at
+#: p′0 = 200 kPa ends at q = 500 kPa, so M = q/(p′0 + q/3) = 1.364 and sin φ = 3M/(6 + M)
+PHI_CS_DEG = 33.8
+
+
+def _check_amplitude(key: str, amp: float, p0: float, kind: str, msgs: list[str]) -> None:
+    """Warn when a cyclic amplitude exceeds the sample's monotonic strength at p′0 (estimate).
+
+    Triaxial: the extension legs are the weaker, q_max = M_e p′0 with M_e = 6 sin φ/(3 + sin φ);
+    simple shear: τ_max = sin φ σ′v0 (σ′v0 = p′0 after isotropic compression).  Above it a leg
+    may never reach the amplitude and the stage fails on its reversal budget.  φ = PHI_CS_DEG.
+    """
+    sphi = math.sin(math.radians(PHI_CS_DEG))
+    limit, what = ((6 * sphi / (3 + sphi)) * p0, "M_e p′0 in triaxial extension") if kind == "cyclic" else \
+        (sphi * p0, "sin φ σ′v0 in simple shear")
+    if amp > limit:
+        msgs.append(f"{key}: amplitude {amp / 1e3:.4g} kPa is above the sample's monotonic strength {what} = "
+                    f"{limit / 1e3:.4g} kPa (estimate, critical-state φ = {PHI_CS_DEG}°): a leg may never reach it "
+                    "and the stage would fail on its reversal budget; check with a monotonic run")
 
 
 def _stage_plan(i: int, st, spec: RunSpec, dt: float, msgs: list[str]) -> StagePlan:
@@ -183,8 +273,52 @@ def _stage_plan(i: int, st, spec: RunSpec, dt: float, msgs: list[str]) -> StageP
         params = dict(eps_a_end=st.eps_a_end)
         if st.kind == "drained":
             params.update(p=st.cell_pressure or p0, gain=st.gain, max_rate=st.max_rate)
+        else:
+            params.update(lateral=_lateral(key, st.lateral, spec))
         return StagePlan(i, st.kind, st.kind, f"stages/{st.kind}.lmp.j2", budget, chunk, st.rate, params)
+    if st.kind in ("cyclic", "dss"):
+        return _cyclic_stage_plan(i, st, spec, dt, msgs)
     raise SpecError(f"{key}.kind: no plan for stage kind '{st.kind}'")
+
+
+def _lateral(key: str, lateral: str, spec: RunSpec) -> str:
+    """Constant-volume lateral control; 'equal_stress' (fix deform/pressure vol/balance/p) needs remap x."""
+    # (rigid walls have no remap: their lateral walls balance the stresses themselves)
+    if lateral == "equal_stress" and spec.sample.boundary == "periodic" and spec.numerics.remap != "x":
+        raise SpecError(f"{key}.lateral = 'equal_stress' needs numerics.remap = 'x': fix deform/pressure in this "
+                        "LAMMPS build stores the rate of its 'volume' sides as a strain rate where remap v needs a "
+                        "length rate (wrong velocities at the periodic boundary); use lateral = 'equal_strain'")
+    return lateral
+
+
+def _cyclic_stage_plan(i: int, st, spec: RunSpec, dt: float, msgs: list[str]) -> StagePlan:
+    """Cyclic triaxial or simple shear: reversal budget, stop criteria and the per-stage files.
+
+    A leg may last ``leg_steps = leg_max_strain / (rate Δt)`` steps; the stage budget,
+    (2 max_cycles + 1) leg_steps, is only a cap (the leg budget or the criteria end it first).
+    """
+    key = f"stages[{i - 1}]"
+    p0 = spec.sample.p0
+    _check_rate(f"{key}.rate", st.rate, p0, spec, msgs)
+    leg_steps = int(math.ceil(st.leg_max_strain / (st.rate * dt)))
+    params = dict(halt_every=st.halt_every, leg_steps=leg_steps, max_cycles=st.max_cycles, ru_liq=st.ru_liq,
+                  stop_on=tuple(st.stop_on), reversal_file=f"stage{i}_reversals.csv", leg_max_strain=st.leg_max_strain)
+    _check_amplitude(f"{key}.{'q_amp' if st.kind == 'cyclic' else 'tau_amp'}",
+                     st.q_amp if st.kind == "cyclic" else st.tau_amp, p0, st.kind, msgs)
+    if st.kind == "cyclic":
+        params.update(amp=st.q_amp, eps_da_liq=st.eps_da_liq, lateral=_lateral(key, st.lateral, spec))
+    else:
+        if spec.sample.boundary != "periodic":
+            raise SpecError(f"{key}.kind = 'dss' needs sample.boundary = 'periodic' (a triclinic periodic cell)")
+        if st.vertical == "stress" and spec.numerics.remap != "x":
+            raise SpecError(f"{key}.vertical = 'stress' needs numerics.remap = 'x' (fix deform/pressure stores "
+                            "the rate of a pressure-controlled side as a strain rate, wrong for remap v)")
+        params.update(amp=st.tau_amp, gamma_da_liq=st.gamma_da_liq, vertical=st.vertical, sigma_v=st.sigma_v,
+                      gain=st.gain, max_rate=st.max_rate, shear_file=f"stage{i}_shear.csv",
+                      relax_steps=st.relax_steps, relax_gain=st.relax_gain, relax_p=st.sigma_v or p0)
+    budget = (2 * st.max_cycles + 1) * leg_steps
+    return StagePlan(i, st.kind, st.kind, f"stages/{st.kind}.lmp.j2", budget, spec.numerics.check_every, st.rate,
+                     params)
 
 
 def atom_id(k: int) -> int:

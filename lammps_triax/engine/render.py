@@ -65,4 +65,5 @@ def render_save_stage(stage: StagePlan, ctx: dict) -> str:
 
 def render_deck(plan: RunPlan, ctx: dict) -> str:
     """The whole run as one plain LAMMPS input (for ``lmp -in``)."""
+    ctx = {**ctx, "affine_forces": "variables"}  # no Python callback in a plain deck (templates/kinematics.j2)
     return environment().get_template("deck.lmp.j2").render(ctx=ctx, plan=plan, stages=plan.stages)

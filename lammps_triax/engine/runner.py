@@ -5,21 +5,37 @@ A run folder holds ``run.json`` (spec, versions, numerics, status, stage summari
 ``input.lmp`` (everything LAMMPS executed), ``cloud.data`` (the initial cloud),
 ``log.lammps``, one restart file per completed stage and the dumps.
 
-Status is ``running`` / ``complete`` / ``failed`` (with the reason).  A second process
-writing into the same folder is refused (lock file); a complete run is never overwritten
-without ``force``; ``resume`` continues a failed or interrupted run from its last
-completed stage (restart file), truncating the history to that stage's end.
+``run.json`` is the commit record: it is written atomically, and a stage counts as done
+only once it is listed there with ``complete: true`` (after its restart file was written).
+Its ``status`` is ``running`` / ``complete`` / ``failed`` (with ``reason``); a run killed
+with SIGKILL stays ``running`` with no process holding the lock, which
+:func:`folder_status` reports as ``interrupted``.
+
+Rules:
+
+* a second process writing into the same folder is refused (``.lock``, an ``flock`` that
+  the kernel releases when its process dies, even by ``kill -9``);
+* a complete run is never overwritten without ``force``; neither is a failed or
+  interrupted one unless ``resume`` or ``force`` is given;
+* ``resume`` skips a complete run, and continues a failed or interrupted run of the *same*
+  spec from its last completed stage: it truncates ``history.csv`` to what the completed
+  stages wrote, reads their last restart (``setup.lmp.j2`` re-issues every ``pair_coeff``,
+  whose neighbour cutoff ``read_restart`` loses) and redoes the interrupted stage; a
+  different spec is refused (``force`` starts again).
 """
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
+import fcntl
+import hashlib
 import importlib.metadata as md
 import os
 import platform
-import shutil
+import signal
 import subprocess
+import threading
 import time
-from dataclasses import asdict
 from pathlib import Path
 from typing import Optional
 
@@ -30,42 +46,71 @@ from ..specs import RunSpec
 from .driver import LammpsSession, RunFailed
 from .plan import RunPlan, build_plan, prep_friction
 
+#: files a run writes (removed by a forced restart of the run; anything else in the folder is kept)
+RUN_FILES = ("run.json", "history.csv", "input.lmp", "cloud.data", "log.lammps", "cycles.csv")
+
 
 class RunFolderError(RuntimeError):
-    pass
+    """The run folder cannot be used as asked (locked, complete, another spec, ...)."""
+
+
+class Terminated(SystemExit):
+    """SIGTERM arrived (batch systems send it before killing a job)."""
 
 
 class RunLock:
-    """Exclusive lock on a run folder (``.lock`` created with O_EXCL; stale locks of dead pids are taken over)."""
+    """Exclusive lock on a run folder: ``flock`` on ``.lock``, which holds the owner's pid for messages.
+
+    The kernel drops the lock when the process dies, so a folder left by ``kill -9`` is free
+    again at once and no stale-lock guessing is needed.
+    """
 
     def __init__(self, folder: Path):
         self.path = Path(folder) / ".lock"
-        self.held = False
+        self._fd: Optional[int] = None
+
+    @property
+    def held(self) -> bool:
+        return self._fd is not None
 
     def acquire(self) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        for _ in range(2):
-            try:
-                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-                os.write(fd, str(os.getpid()).encode())
-                os.close(fd)
-                self.held = True
-                return
-            except FileExistsError:
-                try:
-                    pid = int(self.path.read_text().strip() or "0")
-                except (OSError, ValueError):
-                    pid = 0
-                if pid and _pid_alive(pid):
-                    raise RunFolderError(f"{self.path.parent} is in use by process {pid} (remove {self.path} "
-                                         "if that process is gone)") from None
-                self.path.unlink(missing_ok=True)
-        raise RunFolderError(f"could not lock {self.path.parent}")
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            raise RunFolderError(f"{self.path.parent} is in use by {self.holder() or 'another process'}: "
+                                 "a second program may not write into the same run folder") from None
+        os.ftruncate(fd, 0)
+        os.write(fd, f"process {os.getpid()} on {platform.node()}\n".encode())
+        self._fd = fd
+
+    def holder(self) -> str:
+        with contextlib.suppress(OSError):
+            return self.path.read_text().strip()
+        return ""
+
+    def is_locked(self) -> bool:
+        """True if some process holds the lock now (without taking it)."""
+        if self.held:
+            return True
+        if not self.path.exists():
+            return False
+        fd = os.open(self.path, os.O_RDONLY)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            return True
+        finally:
+            os.close(fd)  # closing drops a lock we may just have taken
+        return False
 
     def release(self) -> None:
-        if self.held:
-            self.path.unlink(missing_ok=True)
-            self.held = False
+        if self._fd is not None:
+            os.ftruncate(self._fd, 0)
+            os.close(self._fd)
+            self._fd = None
 
     def __enter__(self):
         self.acquire()
@@ -75,43 +120,64 @@ class RunLock:
         self.release()
 
 
-def _pid_alive(pid: int) -> bool:
+def folder_status(folder) -> str:
+    """``complete`` / ``failed`` / ``running`` (a live process holds it) / ``interrupted`` / ``empty``."""
+    folder = Path(folder)
     try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
+        rec = read_json(folder / "run.json")
+    except (OSError, ValueError):
+        return "empty"
+    status = rec.get("status", "empty")
+    if status == "running" and not RunLock(folder).is_locked():
+        return "interrupted"
+    return status
+
+
+# -- versions -------------------------------------------------------------------------
+
+def _git(root: Path, *args: str) -> Optional[str]:
+    try:
+        out = subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout if out.returncode == 0 else None
 
 
 def git_hash() -> Optional[str]:
+    """HEAD of the lammps_triax checkout, with ``-dirty`` when tracked files were changed."""
     root = Path(__file__).resolve().parents[2]
-    try:
-        out = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
-        if out.returncode == 0:
-            dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-                                   capture_output=True, text=True, timeout=5).stdout.strip()
-            return out.stdout.strip() + ("-dirty" if dirty else "")
-    except (OSError, subprocess.SubprocessError):
-        pass
-    return None
+    head = _git(root, "rev-parse", "HEAD")
+    if head is None:
+        return None
+    dirty = (_git(root, "status", "--porcelain", "--untracked-files=no") or "").strip()
+    return head.strip() + ("-dirty" if dirty else "")
+
+
+def git_diff_sha1() -> Optional[str]:
+    """SHA-1 of ``git diff HEAD`` (tracked changes), so that two dirty runs can be told apart."""
+    diff = _git(Path(__file__).resolve().parents[2], "diff", "HEAD")
+    return hashlib.sha1(diff.encode()).hexdigest() if diff else None
+
+
+PACKAGES = ("lammps", "mpich", "numpy", "pandas", "scipy", "jinja2", "MDAnalysis", "matplotlib", "tqdm")
 
 
 def versions(lmp=None) -> dict:
+    """What produced a run: lammps_triax (version, git hash), Python packages, LAMMPS version and packages."""
     pk = {}
-    for name in ("lammps", "mpich", "numpy", "pandas", "jinja2", "MDAnalysis", "matplotlib", "scipy"):
-        try:
+    for name in PACKAGES:
+        with contextlib.suppress(md.PackageNotFoundError):
             pk[name] = md.version(name)
-        except md.PackageNotFoundError:
-            pass
-    out = {"lammps_triax": __version__, "lammps_triax_git": git_hash(), "python": platform.python_version(),
-           "packages": pk, "host": platform.node(), "machine": platform.machine()}
+    out = {"lammps_triax": __version__, "lammps_triax_git": git_hash(), "lammps_triax_diff_sha1": git_diff_sha1(),
+           "python": platform.python_version(), "packages": pk, "host": platform.node(),
+           "machine": platform.machine()}
     if lmp is not None:
         out["lammps_version"] = lmp.version()
         out["lammps_packages"] = list(lmp.installed_packages)
     return out
 
+
+# -- records --------------------------------------------------------------------------
 
 def plan_record(plan: RunPlan) -> dict:
     c = plan.classes
@@ -124,10 +190,15 @@ def plan_record(plan: RunPlan) -> dict:
         "stages": [{"index": s.index, "kind": s.kind, "label": s.label, "budget_steps": s.budget,
                     "rate": s.rate, **{k: v for k, v in s.params.items()}} for s in plan.stages],
         "warnings": plan.warnings,
+        **({"walls": {"Ew_Pa": plan.walls.Ew, "kn_N_per_m": [w.kn for w in plan.walls.params],
+                      "friction": plan.walls.params[0].mu, "servo_every": plan.walls.servo_every,
+                      "max_velocity_m_per_s": plan.walls.max_velocity,
+                      "inner_cutoff_m": plan.walls.inner_cutoff}} if plan.walls is not None else {}),
     }
 
 
 def _friction_after(plan: RunPlan, stage_index: int) -> float:
+    """Interparticle friction in force after stages 1..stage_index (pair_coeffs on resume)."""
     mu = prep_friction(plan.spec)
     for s in plan.stages[:stage_index]:
         if s.params.get("friction") is not None:
@@ -135,106 +206,218 @@ def _friction_after(plan: RunPlan, stage_index: int) -> float:
     return mu
 
 
-def truncate_history(path: Path, last_step: int) -> None:
-    """Keep the header, comment lines and rows with step ≤ last_step (for resume)."""
+def truncate_history(path: Path, next_stage: int, last_step: int) -> None:
+    """Keep what stages 1..next_stage−1 wrote: cut at the ``# stage <next_stage>:`` title line
+    and drop any row past ``last_step`` (the end step of stage next_stage−1).
+
+    Cutting by step alone would not do: a stage's first row carries the previous stage's end step.
+    """
     if not path.exists():
         return
     keep = []
     for line in path.read_text().splitlines():
-        head = line.split(",", 1)[0]
-        if line.startswith("#") or not head.strip().lstrip("-").isdigit() or int(head) <= last_step:
-            keep.append(line)
+        if line.startswith(f"# stage {next_stage}:"):
+            break
+        head = line.split(",", 1)[0].strip()
+        if head.isdigit() and int(head) > last_step:
+            break
+        keep.append(line)
     atomic_write_text(path, "\n".join(keep) + "\n")
 
+
+def _spec_changes(old: dict, new: dict, prefix: str = "") -> list[str]:
+    """Dotted keys whose values differ between two spec dicts."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        out = []
+        for k in sorted(set(old) | set(new)):
+            out += _spec_changes(old.get(k), new.get(k), f"{prefix}.{k}" if prefix else k)
+        return out
+    if isinstance(old, list) and isinstance(new, list) and len(old) == len(new):
+        return [c for i, (a, b) in enumerate(zip(old, new)) for c in _spec_changes(a, b, f"{prefix}[{i}]")]
+    return [] if old == new else [prefix]
+
+
+def _read_record(folder: Path) -> Optional[dict]:
+    path = folder / "run.json"
+    if not path.exists():
+        return None
+    try:
+        return read_json(path)
+    except ValueError:  # cannot happen with atomic writes, but a hand-edited file can be broken
+        raise RunFolderError(f"{path} is not valid JSON; use --force to start the run again") from None
+
+
+def _start_point(folder: Path, spec: RunSpec, previous: Optional[dict], force: bool,
+                 resume: bool) -> tuple[Optional[int], list[dict]]:
+    """Where to start: (first stage to run, completed stage records); (None, []) means skip (complete)."""
+    if previous is None or force:
+        return 1, []
+    status = previous.get("status")
+    state = "interrupted" if status == "running" else status
+    changes = _spec_changes(previous.get("spec"), spec.to_dict())
+    if status == "complete":
+        if not resume:
+            raise RunFolderError(f"{folder} holds a complete run; use --force to overwrite or --resume to skip it")
+        if changes:
+            raise RunFolderError(f"{folder} holds a complete run of another spec (changed: {', '.join(changes[:5])}); "
+                                 "use --force to overwrite it or another output folder")
+        return None, []
+    if not resume:
+        why = f" ({previous.get('reason')})" if previous.get("reason") else ""
+        raise RunFolderError(f"{folder} holds a {state} run{why}; use --resume to continue it or --force to start again")
+    if changes:
+        raise RunFolderError(f"{folder} holds a {state} run of another spec (changed: {', '.join(changes[:5])}); "
+                             "--resume continues only the same spec: use --force to start again")
+    done = [s for s in previous.get("stages", []) if s.get("complete")]
+    while done and not (folder / done[-1]["restart"]).exists():
+        done.pop()
+    return len(done) + 1, done
+
+
+@contextlib.contextmanager
+def _sigterm_raises():
+    """Turn SIGTERM into an exception while a run is going, so that run.json says 'failed (terminated)'."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        raise Terminated(128 + signum)
+
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def _reason(exc: BaseException) -> str:
+    if isinstance(exc, RunFailed):
+        return str(exc)
+    if isinstance(exc, Terminated):
+        return "terminated by SIGTERM"
+    if isinstance(exc, KeyboardInterrupt):
+        return "interrupted (SIGINT / Ctrl-C)"
+    return f"{type(exc).__name__}: {exc}"
+
+
+# -- running ----------------------------------------------------------------------------
 
 def run_spec(spec: RunSpec, folder, force: bool = False, resume: bool = False, progress: bool = True,
              plan: Optional[RunPlan] = None) -> dict:
     """Run one spec in ``folder``; returns the run record (also in run.json).
 
-    Raises RunFailed (after recording status 'failed' and keeping every file) when a stage fails.
+    Raises RunFolderError when the folder may not be used as asked, and RunFailed (after
+    recording status 'failed' with the reason and keeping every file) when a stage fails.
+    ``plan`` overrides the plan built from ``spec`` (tests use it to bypass validation).
+
+    Under MPI every rank calls this; rank 0 locks the folder and writes the records.
     """
     folder = Path(folder)
-    rank, _ = mpi_rank_size()
+    rank, nranks = mpi_rank_size()
     plan = plan or build_plan(spec)
-    record_path = folder / "run.json"
-    previous = read_json(record_path) if record_path.exists() else None
-    if previous and previous.get("status") == "complete" and not force:
-        if resume:
-            return previous
-        raise RunFolderError(f"{folder} holds a complete run; use --force to overwrite or --resume to skip it")
     lock = RunLock(folder) if rank == 0 else None
-    if lock:
-        lock.acquire()
-    try:
-        start_stage = 1
-        done_stages: list[dict] = []
-        if resume and previous and previous.get("spec") == spec.to_dict():
-            done_stages = [s for s in previous.get("stages", []) if s.get("complete")]
-            while done_stages and not (folder / done_stages[-1]["restart"]).exists():
-                done_stages.pop()
-            start_stage = len(done_stages) + 1
-        elif previous and not force and not resume:
-            raise RunFolderError(f"{folder} holds a {previous.get('status')} run; use --resume to continue it "
-                                 "or --force to start again")
-        if start_stage == 1 and rank == 0:
-            _clean(folder)
+    with (lock or contextlib.nullcontext()), _sigterm_raises():
+        previous = _read_record(folder)
+        start_stage, done_stages = _start_point(folder, spec, previous, force, resume)
+        if start_stage is None:
+            return previous
         folder.mkdir(parents=True, exist_ok=True)
-        record = {
-            "name": spec.name, "status": "running", "reason": None,
-            "started": _dt.datetime.now().isoformat(timespec="seconds"),
-            "spec": spec.to_dict(), "seed": spec.sample.seed, "plan": plan_record(plan),
-            "mpi_ranks": mpi_rank_size()[1], "stages": done_stages, "resumed_from_stage": start_stage if start_stage > 1 else None,
-        }
+        now = _dt.datetime.now().isoformat(timespec="seconds")
+        if start_stage == 1:
+            if rank == 0:
+                _clean(folder)
+            record = {"name": spec.name, "status": "running", "reason": None, "started": now,
+                      "spec": spec.to_dict(), "seed": spec.sample.seed, "plan": plan_record(plan),
+                      "mpi_ranks": nranks, "stages": [], "resumes": []}
+        else:
+            record = dict(previous, status="running", reason=None, stages=done_stages)
+            record.setdefault("resumes", []).append({"at": now, "from_stage": start_stage, "mpi_ranks": nranks,
+                                                     "previous_status": previous.get("status"),
+                                                     "previous_reason": previous.get("reason")})
+            if rank == 0:
+                _prepare_resume(folder, plan, start_stage, int(done_stages[-1]["end_step"]))
+        for stale in ("summary", "failed_stage", "failed_step", "finished"):  # of the interrupted attempt
+            record.pop(stale, None)
+        write = (lambda: atomic_write_json(folder / "run.json", record)) if rank == 0 else (lambda: None)
         t0 = time.perf_counter()
-        session = LammpsSession(plan, folder)
+        session = LammpsSession(plan, folder, log_append=start_stage > 1)
         record["versions"] = versions(session.lmp)
-        write = (lambda: atomic_write_json(record_path, record)) if rank == 0 else (lambda: None)
-        write()
         bar = _ProgressBar(plan, enabled=progress and rank == 0)
         try:
             if start_stage == 1:
                 session.setup()
             else:
-                last = done_stages[-1]
-                truncate_history(folder / "history.csv", int(last["end_step"]))
-                session.ctx["restart_file"] = last["restart"]
-                session.ctx["friction_prep"] = _friction_after(plan, start_stage - 1)
-                session.execute(_render_restart_setup(plan, session.ctx))
+                continue_from_restart(session, done_stages[-1]["restart"], start_stage - 1,
+                                      note=f"resumed: stage {start_stage} ({now})")
+            # first write only now: read_data/read_restart are collective, so under MPI every rank
+            # has read the old run.json (and taken the same decision) before rank 0 replaces it
+            write()
             for stage in plan.stages[start_stage - 1:]:
                 res = session.run_stage(stage, progress=bar.update)
                 bar.close_stage()
-                summary = {"index": res.index, "label": res.label, "kind": stage.kind, "steps": res.steps,
-                           "end_step": session.step(), "wall_s": res.wall_s, "complete": True,
-                           "restart": f"stage{stage.index}_{stage.label}.restart", **res.state}
-                record["stages"].append(summary)
+                record["stages"].append({"index": res.index, "label": res.label, "kind": stage.kind,
+                                         "steps": res.steps, "end_step": session.step(), "wall_s": res.wall_s,
+                                         "complete": True, "restart": f"stage{stage.index}_{stage.label}.restart",
+                                         **res.state})
                 write()
             record["status"] = "complete"
-        except RunFailed as exc:
+        except BaseException as exc:
             record["status"] = "failed"
-            record["reason"] = str(exc)
-            raise
-        except KeyboardInterrupt:
-            record["status"] = "failed"
-            record["reason"] = "interrupted"
+            record["reason"] = _reason(exc)
+            if isinstance(exc, RunFailed):
+                record["failed_stage"] = exc.stage.index if exc.stage is not None else None
+                record["failed_step"] = exc.step
             raise
         finally:
             bar.close_stage()
-            record["wall_s"] = time.perf_counter() - t0 + sum(0.0 for _ in ())
+            record["wall_s"] = time.perf_counter() - t0
             record["finished"] = _dt.datetime.now().isoformat(timespec="seconds")
             write()
             session.close()
         if rank == 0:
-            record["summary"] = summarise(folder, record)
+            try:
+                record["summary"] = summarise(folder, record)
+            except Exception as exc:  # noqa: BLE001 - a summary must not turn a complete run into a failure
+                record["summary"] = {"error": f"{type(exc).__name__}: {exc}"}
             write()
         return record
-    finally:
-        if lock:
-            lock.release()
 
 
-def _render_restart_setup(plan: RunPlan, ctx: dict) -> str:
+def _prepare_resume(folder: Path, plan: RunPlan, start_stage: int, last_step: int) -> None:
+    """Drop what the interrupted stage (and any later one) left behind."""
+    truncate_history(folder / "history.csv", start_stage, last_step)
+    for st in plan.stages[start_stage - 1:]:
+        (folder / f"stage{st.index}_{st.label}.restart").unlink(missing_ok=True)
+        for p in folder.glob(f"dump.{st.index}_{st.label}.*"):
+            p.unlink()
+
+
+def continue_from_restart(session: LammpsSession, restart: str, after_stage: int, note: str = "") -> None:
+    """Put a fresh session into the state saved after stage ``after_stage`` (1-based) in ``restart``.
+
+    ``setup.lmp.j2`` with ``ctx.restart_file`` reads the restart (atoms, velocities, contact
+    history) and re-issues every ``pair_coeff``, with the friction in force after that stage:
+    this LAMMPS build restores ``pair granular`` with a zero neighbour cutoff, and contacts would
+    silently vanish (tests/test_restart_history.py pins both the trap and the cure).
+    """
     from .render import render_setup
-    return render_setup(plan, ctx)
+    session.ctx["restart_file"] = restart
+    session.ctx["friction_prep"] = _friction_after(session.plan, after_stage)
+    head = f"# ---- {note or 'continue'}: from {restart} ----\n"
+    # 'run 0' initialises the computes, as the completed stages' runs had in the uninterrupted
+    # run: a stage that opens with $(v_p) (undrained, cyclic) fails otherwise ("compute cannot
+    # be invoked before initialization by a run"); it changes no state (tests/test_resume.py)
+    prime = "# initialise computes before the next stage evaluates them\nrun 0 post no\n"
+    try:
+        session.execute(head + render_setup(session.plan, session.ctx) + prime)
+    except Exception as exc:  # noqa: BLE001 - a broken or foreign restart file
+        raise RunFailed(None, f"cannot continue from {restart}: {str(exc).strip()}") from None
+
+
+def _is_stage_file(name: str) -> bool:
+    """Per-stage tables of the cyclic stages: stage<i>_reversals.csv, stage<i>_shear.csv."""
+    return name.startswith("stage") and name.endswith(("_reversals.csv", "_shear.csv"))
 
 
 def _clean(folder: Path) -> None:
@@ -242,8 +425,8 @@ def _clean(folder: Path) -> None:
     if not folder.exists():
         return
     for p in folder.iterdir():
-        if p.name in ("run.json", "history.csv", "input.lmp", "cloud.data", "log.lammps", "cycles.csv") or \
-                p.suffix == ".restart" or p.name.startswith("dump."):
+        if p.name in RUN_FILES or p.suffix == ".restart" or p.name.startswith("dump.") or \
+                (p.name.startswith(".") and p.name.endswith(".tmp")) or _is_stage_file(p.name):
             p.unlink()
 
 
@@ -268,6 +451,11 @@ def summarise(folder: Path, record: dict) -> dict:
                           "eps_a_end": float(sh.eps_a.iloc[-1]), "eps_v_end": float(sh.eps_v.iloc[-1]),
                           "p_end_kPa": float(sh.p_kPa.iloc[-1]), "q_end_kPa": float(sh.q_kPa.iloc[-1]),
                           "I_max": float(sh.I.max())}
+    # cyclic and DSS stages: per-cycle table (cycles.csv) and liquefaction (lammps_triax.cyclic)
+    from ..cyclic import summarise_cyclic
+    cyc = summarise_cyclic(folder, record, h)
+    if cyc:
+        out["cyclic"] = cyc
     return out
 
 

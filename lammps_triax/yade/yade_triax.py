@@ -16,6 +16,11 @@ Job JSON (SI units; relative paths are relative to the job file's directory)
                 "mu": 0.0,                  #   optional wall friction coefficient
                 "young": Ec},               #   optional wall modulus: kn_wall = 2 Ec Ew r/(Ec + Ew)
       "spheres": [[x, y, z, r], ...],       # or "spheres_csv": path with columns x,y,z,radius
+                                            #   (and optionally vx,vy,vz,wx,wy,wz: start velocities)
+      "contacts_csv": path,                 # optional: start state of the contacts, columns
+                                            #   i,j (0-based sphere indices), ftx,fty,ftz (tangential
+                                            #   force on sphere i), mrx,mry,mrz (rolling moment on i);
+                                            #   see YadeTriaxJob._import_state
       "load_state": path,                   # optional: start from a state saved by "save_state"
                                             #   (then cell/walls/spheres/material come from it)
       "material": {"Ec": .., "nu_c": .., "mu": .., "beta": .., "eta": .., "rho": ..},
@@ -36,7 +41,7 @@ Job JSON (SI units; relative paths are relative to the job file's directory)
 
 Stage keys::
 
-    {"kind": "isotropic" | "drained" | "undrained" | "two_sphere",
+    {"kind": "isotropic" | "drained" | "undrained" | "two_sphere" | "kinematic",
      "name": "shear",             # optional label written to the "stage" column (default: kind)
      "p0_Pa": 1e5,                # confining stress (isotropic, drained)
      "rate": 0.08,                # axial (z) compression strain rate, 1/s (drained, undrained)
@@ -49,7 +54,8 @@ Stage keys::
                                   #   sets TSC max_vel = max_strain_rate * mean(L)/2/3.75)
      "tol": 0.01,                 # isotropic: stop when every |s_ii - p0| <= tol p0 ...
      "unbalanced": 0.01,          #   ... and utils.unbalancedForce() <= this
-     "motion": {...}}             # two_sphere only, see below
+     "motion": {...},             # two_sphere only, see below
+     "vel_grad": [[..], [..], [..]], "steps": n}   # kinematic only
 
 Stage kinds:
 
@@ -65,6 +71,11 @@ Stage kinds:
   (all DOFs blocked) for ``motion.steps`` steps.  ``motion`` keys (each a 3-vector, default 0):
   ``vel1``, ``vel2``, ``ang_vel1``, ``ang_vel2`` (``rotate_ang_vel`` is an alias of
   ``ang_vel2``), and ``steps``.
+* ``kinematic``: periodic cell only; ``O.cell.velGrad = vel_grad`` (constant; with ``"linear": true``
+  rescaled every step so that dL/dt = vel_grad L0 stays constant) for ``steps`` steps,
+  the spheres free (a huge density makes their motion the affine one).  Writes the contacts
+  at the end (columns CONTACT_COLUMNS: i < j, normal and tangential force and rolling moment
+  on sphere i) instead of a history.
 
 History CSV (one row every output_every steps, also at the start and the end of a stage)::
 
@@ -104,7 +115,9 @@ HISTORY_COLUMNS = ["step", "time_s", "stage", "eps_a", "eps_v", "e", "p_kPa", "q
 TWO_SPHERE_COLUMNS = ["step", "fn", "fs", "mroll_x", "mroll_y", "mroll_z", "mroll_norm",
                       "time_s", "overlap", "shear_disp", "theta_roll", "kn", "ks", "kr",
                       "max_roll_pl", "ktw", "mtwist_norm"]
-STAGE_KINDS = ("isotropic", "drained", "undrained", "two_sphere")
+STAGE_KINDS = ("isotropic", "drained", "undrained", "two_sphere", "kinematic")
+CONTACT_COLUMNS = ["i", "j", "fnx", "fny", "fnz", "ftx", "fty", "ftz", "mrx", "mry", "mrz"]
+MOTION_COLUMNS = ("vx", "vy", "vz", "wx", "wy", "wz")  # optional spheres_csv columns
 MATERIAL_KEYS = ("Ec", "nu_c", "mu", "beta", "eta", "rho")
 META_TAG = "lammps_triax_meta"  # O.tags key holding what a reloaded state needs
 
@@ -175,6 +188,8 @@ def validate_job(job):
                 raise ValueError(f"{kind} stage needs rate > 0 and eps_a_end > 0")
             if st.get("rate_kind", "engineering") not in ("engineering", "true"):
                 raise ValueError("rate_kind must be 'engineering' or 'true'")
+        if kind == "kinematic" and ("cell" not in job or len(stages) != 1):
+            raise ValueError("a kinematic stage needs a periodic 'cell' and must be the only stage")
         if kind == "two_sphere" and len(stages) != 1:
             raise ValueError("a two_sphere stage must be the only stage")
     if "load_state" not in job:
@@ -200,6 +215,34 @@ def read_spheres(job, base_dir):
     with open(path, newline="") as f:
         rows = csv.DictReader(f)
         return [(float(r["x"]), float(r["y"]), float(r["z"]), float(r["radius"])) for r in rows]
+
+
+def read_sphere_motion(job, base_dir):
+    """[(vx, vy, vz, wx, wy, wz), ...] from ``spheres_csv`` when it has those columns, else None."""
+    if "spheres_csv" not in job:
+        return None
+    with open(resolve(job["spheres_csv"], base_dir), newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows or not all(k in rows[0] for k in MOTION_COLUMNS):
+        return None
+    return [tuple(float(r[k]) for k in MOTION_COLUMNS) for r in rows]
+
+
+def read_contacts(job, base_dir):
+    """{(i, j): (ft, mr)} from ``contacts_csv`` (0-based sphere indices i < j in file order,
+    ft = tangential force on sphere i, mr = rolling moment on sphere i, 3-vectors)."""
+    if "contacts_csv" not in job:
+        return {}
+    out = {}
+    with open(resolve(job["contacts_csv"], base_dir), newline="") as f:
+        for r in csv.DictReader(f):
+            i, j = int(r["i"]), int(r["j"])
+            ft = tuple(float(r[k]) for k in ("ftx", "fty", "ftz"))
+            mr = tuple(float(r[k]) for k in ("mrx", "mry", "mrz"))
+            if i > j:  # store with i < j: the other sphere feels the opposite force and moment
+                i, j, ft, mr = j, i, tuple(-v for v in ft), tuple(-v for v in mr)
+            out[(i, j)] = (ft, mr)
+    return out
 
 
 def resolve(path, base_dir):
@@ -283,6 +326,52 @@ class YadeTriaxJob:
         self.d50 = float(job.get("d50") or d50_by_mass(self.radius.values()))
         self._make_engines()
         O.dt = float(job["dt"])
+        if "load_state" not in job and self.mode != "two_sphere":
+            self._import_state()
+
+    def _import_state(self):
+        """Start from an exported DEM state: sphere velocities (``spheres_csv`` columns vx..wz)
+        and the tangential forces and rolling moments of the contacts (``contacts_csv``); normal
+        forces follow from the positions.  One step with every sphere blocked and at rest creates
+        the interactions (Law2 zeroes the shear force of a contact in the step it is made), then
+        the stored forces and moments are written into them and the spheres are released."""
+        from yade import O
+        from yade.minieigenHP import Vector3
+        motion = read_sphere_motion(self.job, self.base)
+        contacts = read_contacts(self.job, self.base)
+        if motion is None and not contacts:
+            return
+        bodies = [O.bodies[i] for i in self.sphere_ids]
+        for b in bodies:
+            b.state.blockedDOFs = "xyzXYZ"
+            b.state.vel = b.state.angVel = Vector3.Zero
+        O.step()
+        index = {bid: k for k, bid in enumerate(self.sphere_ids)}
+        matched, unmatched = 0, 0
+        for I in O.interactions:
+            if not I.isReal or I.id1 not in index or I.id2 not in index:
+                continue
+            a, b = index[I.id1], index[I.id2]
+            key = (a, b) if a < b else (b, a)
+            if key not in contacts:
+                unmatched += 1
+                continue
+            ft, mr = contacts[key]
+            sign = 1.0 if a < b else -1.0  # the file's values act on sphere key[0]
+            # Law2 applies -(normalForce + shearForce) to id1 and -moment to id1
+            I.phys.shearForce = Vector3(*[-sign * v for v in ft])
+            I.phys.moment_bending = Vector3(*[-sign * v for v in mr])
+            matched += 1
+        if self.roll_fix:
+            self.fix_roll_caps()  # before the first real step: the native cap would clip moments
+        for k, b in enumerate(bodies):
+            b.state.blockedDOFs = ""
+            if motion is not None:
+                vx, vy, vz, wx, wy, wz = motion[k]
+                b.state.vel, b.state.angVel = Vector3(vx, vy, vz), Vector3(wx, wy, wz)
+        self.summary["import"] = {"contacts_in_file": len(contacts), "matched": matched,
+                                  "yade_contacts_not_in_file": unmatched,
+                                  "velocities": motion is not None}
 
     def _make_engines(self):
         from yade import O
@@ -397,6 +486,8 @@ class YadeTriaxJob:
         self.build()
         if self.mode == "two_sphere":
             self.run_two_sphere(self.stages[0])
+        elif self.stages[0]["kind"] == "kinematic":
+            self.run_kinematic(self.stages[0])
         else:
             with open(self.out_csv, "w", newline="") as f:
                 self.writer = csv.writer(f)
@@ -540,6 +631,47 @@ class YadeTriaxJob:
                                        "steps_per_s": steps / wall if wall > 0 else None,
                                        "unbalanced": utils.unbalancedForce()})
         print(f"[yade_triax] stage {name}: {reason} after {steps} steps, {wall:.1f} s", flush=True)
+
+    def run_kinematic(self, st):
+        """The cell deforms with a constant velocity gradient (``vel_grad``, 3x3, 1/s) for ``steps``
+        steps; the spheres move freely (give them a huge density for a purely affine motion).
+        The contacts are written at the end (columns CONTACT_COLUMNS: file-order sphere indices
+        i < j, normal and tangential force and rolling moment on sphere i)."""
+        from yade import O
+        from yade.minieigenHP import Matrix3
+        g = [float(v) for row in st["vel_grad"] for v in row]
+        t_wall = time.time()
+        if st.get("linear"):
+            # constant dL/dt = vel_grad L0 (an engineering rate, as fix deform erate): the gradient
+            # set before a step moves the cell at the start of the next one
+            L0 = [O.cell.hSize[k, k] for k in range(3)]
+            for _ in range(int(st["steps"])):
+                O.cell.velGrad = Matrix3(*[g[3 * a + b] * (L0[b] / O.cell.hSize[b, b]) for a in range(3) for b in range(3)])
+                O.step()
+        else:
+            O.cell.velGrad = Matrix3(*g)
+            self.advance(int(st["steps"]))
+        index = {bid: k for k, bid in enumerate(self.sphere_ids)}
+        rows = []
+        for I in O.interactions:
+            if not I.isReal or I.id1 not in index or I.id2 not in index:
+                continue
+            a, b = index[I.id1], index[I.id2]
+            p = I.phys
+            # on id1: -(normalForce + shearForce) and -moment (Law2)
+            fn, ft, mr = -p.normalForce, -p.shearForce, -p.moment_bending
+            if a > b:
+                a, b, fn, ft, mr = b, a, -fn, -ft, -mr
+            rows.append([a, b, *[fn[k] for k in range(3)], *[ft[k] for k in range(3)], *[mr[k] for k in range(3)]])
+        rows.sort()
+        with open(self.out_csv, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(CONTACT_COLUMNS)
+            for r in rows:
+                w.writerow([repr(float(v)) if isinstance(v, float) else v for v in r])
+        self.summary["stages"].append({"name": st.get("name", "kinematic"), "kind": "kinematic", "reason": "steps",
+                                       "steps": int(st["steps"]), "wall_s": time.time() - t_wall,
+                                       "cell": [O.cell.hSize[k, k] for k in range(3)]})
 
     def run_two_sphere(self, st):
         from yade import O

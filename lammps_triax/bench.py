@@ -1,0 +1,318 @@
+"""Benchmarks (figures, not tests): ``lammps-triax bench`` prints them and writes bench.json.
+
+1. **Per-step cost, same problem** — one 1000-sphere periodic packing after compression, the
+   same contact law and time step, the same drained shear for a fixed number of steps in
+   (a) the Python-driven run, (b) its exported deck with ``lmp``, (c) YADE (``yade -j1``);
+   each pinned to one core, interleaved a, b, c, a, b, c, ... and repeated; min and median of
+   particle-steps per second, the ratio lammps_triax/YADE and the driver overhead a/b.
+2. **Scaling** — the compressed packing replicated 1×, 2×2×2, 5×5×5 (1e3, 8e3, 1.25e5 spheres):
+   time per particle-step (setup excluded: its first nsq neighbour build is O(N²)) and peak
+   memory per particle (RSS of a separate process), 1 and 2 MPI ranks for the larger two.
+3. **Time to solution** — wall time of whole programs (``--programs``), e.g. the thesis set.
+
+Timings on a shared machine are noisy: compare ratios measured side by side in one run.
+``uptime`` is recorded before and after.
+"""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Optional
+
+from .io import atomic_write_json, read_json
+from .specs import Compress, Drained, Equilibrate, Output, RunSpec, Sample
+
+
+def _uptime() -> str:
+    try:
+        return subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
+    except OSError:
+        return ""
+
+
+def machine() -> dict:
+    info = {"platform": platform.platform(), "processor": platform.processor(), "cpus": os.cpu_count(),
+            "python": platform.python_version()}
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                info["cpu_model"] = line.split(":", 1)[1].strip()
+                break
+        info["mem_total_kB"] = int(next(l for l in Path("/proc/meminfo").read_text().splitlines()
+                                        if l.startswith("MemTotal")).split()[1])
+    except (OSError, StopIteration):
+        pass
+    return info
+
+
+def _pin(cmd: list[str], core: int = 0) -> list[str]:
+    return (["taskset", "-c", str(core)] + cmd) if shutil.which("taskset") else cmd
+
+
+def _check(cmd: list[str], **kw) -> subprocess.CompletedProcess:
+    res = subprocess.run(cmd, capture_output=True, text=True, **kw)
+    if res.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd[:6])} ... failed ({res.returncode}):\n{res.stdout[-1500:]}\n{res.stderr[-1500:]}")
+    return res
+
+
+def _clean_env(env: Optional[dict] = None) -> dict:
+    """Environment for a child that is not part of this process's MPI job (YADE)."""
+    env = dict(env or os.environ)
+    for k in list(env):
+        if k.startswith(("PMI_", "PMIX_", "MPI", "HYDRA_", "OMPI_")):
+            env.pop(k)
+    return env
+
+
+def prepare_packing(folder: Path, n: int = 1000, seed: int = 1, mu_prep: float = 0.3) -> RunSpec:
+    """A compressed periodic packing at 200 kPa (stage-2 restart in ``folder``)."""
+    from .engine.runner import run_spec
+    spec = RunSpec(name="bench", sample=Sample(n=n, seed=seed, mu_prep=mu_prep),
+                   stages=(Compress(), Equilibrate()), output=Output(history_every=5000))
+    rec = folder / "run.json"
+    if not (rec.exists() and read_json(rec).get("status") == "complete"):
+        run_spec(spec, folder, force=True, progress=False)
+    return spec
+
+
+def _shear_spec(spec: RunSpec, steps: int, rate: float = 0.08) -> tuple[RunSpec, float]:
+    from .engine.plan import build_plan
+    plan = build_plan(spec)
+    eps = steps * rate * plan.dt
+    return replace(spec, stages=(Compress(), Equilibrate(), Drained(rate=rate, eps_a_end=eps))), plan.dt
+
+
+_DRIVER_SCRIPT = r"""
+import json, sys, time
+from pathlib import Path
+from lammps_triax.engine.driver import LammpsSession
+from lammps_triax.engine.plan import build_plan
+from lammps_triax.engine.render import render_setup
+from lammps_triax.specs import RunSpec
+from lammps_triax.specs import run_spec_from_dict
+folder, spec_json, out = sys.argv[1:4]
+spec = run_spec_from_dict(json.loads(Path(spec_json).read_text()))
+plan = build_plan(spec)
+S = LammpsSession(plan, Path(folder), log_name="log.bench_driver")
+S.ctx["restart_file"] = "stage2_equilibrate.restart"
+S.ctx["restart_each_stage"] = False
+S.execute(render_setup(plan, S.ctx))
+t0 = time.perf_counter()
+res = S.run_stage(plan.stages[2])
+Path(out).write_text(json.dumps({"wall_s": time.perf_counter() - t0, "steps": res.steps, "n": plan.n}))
+"""
+
+
+def _deck_for(spec: RunSpec, folder: Path) -> Path:
+    """A deck that reads the packing's restart and runs only the shear stage."""
+    from .engine.plan import build_plan
+    from .engine.render import render_deck
+    plan = build_plan(spec)
+    plan.stages = plan.stages[2:]
+    ctx = plan.context()
+    ctx["restart_file"] = "stage2_equilibrate.restart"
+    ctx["restart_each_stage"] = False
+    deck = folder / "in.bench.lmp"
+    deck.write_text(render_deck(plan, ctx).replace('print "step,', '# print "step,'))
+    return deck
+
+
+def _yade_job(spec: RunSpec, folder: Path, steps: int, dt: float, rate: float) -> Optional[Path]:
+    """The same packing (positions, radii, cell) and shear as a YADE job, or None without yade."""
+    if not shutil.which("yade"):
+        return None
+    from ._mpi import lammps_module
+    L = lammps_module().lammps(cmdargs=["-log", "none", "-screen", "none", "-nocite"])
+    L.commands_list(["atom_modify map array", f"read_restart {folder / 'stage2_equilibrate.restart'}"])
+    x = L.numpy.extract_atom("x")[: L.get_natoms()].copy()   # copies: the views die with L.close()
+    r = L.numpy.extract_atom("radius")[: L.get_natoms()].copy()
+    box = L.extract_box()
+    L.close()
+    lo = box[0]
+    cell = [box[1][i] - box[0][i] for i in range(3)]
+    m = spec.material
+    job = {"cell": cell, "spheres": [[float(a - lo[0]) % cell[0], float(b - lo[1]) % cell[1],
+                                      float(c - lo[2]) % cell[2], float(rr)] for (a, b, c), rr in zip(x, r)],
+           "material": {"Ec": m.Ec, "nu_c": m.nu_c, "mu": m.friction, "beta": m.beta, "eta": m.eta, "rho": m.density},
+           "damping": m.damping, "dt": dt,
+           "stage": [{"kind": "isotropic", "p0_Pa": spec.sample.p0, "max_steps": 1, "output_every": 10**9},
+                     {"kind": "drained", "p0_Pa": spec.sample.p0, "rate": rate, "eps_a_end": 1.0,
+                      "max_steps": steps, "output_every": max(steps // 4, 1)}],
+           "out_csv": "yade_bench.csv"}
+    path = folder / "yade_bench.json"
+    path.write_text(json.dumps(job))
+    return path
+
+
+def per_step(workdir: Path, n: int = 1000, steps: int = 20000, repeats: int = 3, rate: float = 0.08) -> dict:
+    from ._mpi import lmp_executable, mpi_env
+    workdir.mkdir(parents=True, exist_ok=True)
+    spec = prepare_packing(workdir, n)
+    shear, dt = _shear_spec(spec, steps, rate)
+    (workdir / "shear_spec.json").write_text(json.dumps(shear.to_dict()))
+    (workdir / "driver.py").write_text(_DRIVER_SCRIPT)
+    deck = _deck_for(shear, workdir)
+    job = _yade_job(shear, workdir, steps, dt, rate)
+    yade_script = Path(__file__).resolve().parent / "yade" / "yade_triax.py"
+    times: dict[str, list[float]] = {"driver": [], "deck": [], "yade": []}
+    env = mpi_env()
+    for _ in range(repeats):
+        out = workdir / "driver_out.json"
+        _check(_pin([sys.executable, str(workdir / "driver.py"), str(workdir), str(workdir / "shear_spec.json"),
+                     str(out)]), env=env)
+        times["driver"].append(json.loads(out.read_text())["wall_s"])
+        t0 = time.perf_counter()
+        _check(_pin([lmp_executable(), "-in", deck.name, "-log", "log.bench_deck", "-screen", "none", "-nocite"]),
+               cwd=workdir, env=env)
+        times["deck"].append(_loop_time(workdir / "log.bench_deck", fallback=time.perf_counter() - t0))
+        if job is not None:
+            _check(_pin(["yade", "-n", "-j1", "-x", str(yade_script), str(job)]), cwd=workdir, env=_clean_env())
+            summ = read_json(workdir / "yade_bench.summary.json")
+            times["yade"].append(_yade_shear_wall(summ))
+    res = {"n": n, "steps": steps, "dt": dt, "repeats": repeats, "times_s": times}
+    for k, v in times.items():
+        if v:
+            res[f"{k}_particle_steps_per_s_max"] = n * steps / min(v)
+            res[f"{k}_particle_steps_per_s_median"] = n * steps / statistics.median(v)
+    if times["yade"]:
+        res["lammps_over_yade"] = res["deck_particle_steps_per_s_median"] / res["yade_particle_steps_per_s_median"]
+        res["driver_over_yade"] = res["driver_particle_steps_per_s_median"] / res["yade_particle_steps_per_s_median"]
+    res["driver_overhead"] = statistics.median(times["driver"]) / statistics.median(times["deck"]) - 1
+    return res
+
+
+def _loop_time(log: Path, fallback: float) -> float:
+    """Sum of 'Loop time of X' lines of a LAMMPS log (the runs, without start-up and file writing)."""
+    total = 0.0
+    for line in log.read_text().splitlines():
+        if line.startswith("Loop time of"):
+            total += float(line.split()[3])
+    return total or fallback
+
+
+def _yade_shear_wall(summary: dict) -> float:
+    stages = summary.get("stages") or []
+    for st in stages:
+        if st.get("kind") == "drained" or st.get("name") == "drained":
+            return float(st.get("wall_s"))
+    return float(summary.get("wall_s"))
+
+
+_SCALE_SCRIPT = r"""
+import json, resource, sys, time
+from lammps_triax._mpi import lammps_module
+from lammps_triax.engine.plan import build_plan
+from lammps_triax.engine.render import render_setup
+from lammps_triax.specs import run_spec_from_dict
+from pathlib import Path
+folder, spec_json, k, steps, neigh, out = sys.argv[1:7]
+k, steps = int(k), int(steps)
+spec = run_spec_from_dict(json.loads(Path(spec_json).read_text()))
+plan = build_plan(spec)
+ctx = plan.context(); ctx["restart_file"] = str(Path(folder) / "stage2_equilibrate.restart"); ctx["neigh_style"] = neigh
+L = lammps_module().lammps(cmdargs=["-log", "none", "-screen", "none", "-nocite"])
+text = render_setup(plan, ctx)
+# replicate the packing k x k x k right after reading it (IDs stay even: offsets are multiples of the max ID)
+text = text.replace("read_restart " + ctx["restart_file"], "read_restart " + ctx["restart_file"] + f"\nreplicate {k} {k} {k}")
+L.commands_string(text)
+L.commands_list(["fix load all deform/pressure 1 x pressure 200000 100 y pressure 200000 100 z erate -0.08 couple none normalize/pressure yes max/rate 1 remap x",
+                 "fix_modify load press pv", "run 0"])
+n = L.get_natoms()
+t0 = time.perf_counter()
+L.command(f"run {steps} pre no")
+wall = time.perf_counter() - t0
+rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+Path(out).write_text(json.dumps({"n": n, "steps": steps, "wall_s": wall, "peak_rss_kB": rss}))
+"""
+
+
+def scaling(workdir: Path, reps=(1, 2, 5), steps=(4000, 1000, 200), ranks=(1, 2), neigh: str = "nsq") -> list[dict]:
+    from ._mpi import mpi_env, mpirun_executable
+    workdir.mkdir(parents=True, exist_ok=True)
+    spec = prepare_packing(workdir)
+    (workdir / "spec.json").write_text(json.dumps(spec.to_dict()))
+    (workdir / "scale.py").write_text(_SCALE_SCRIPT)
+    rows = []
+    for k, nsteps in zip(reps, steps):
+        for np_ in ranks:
+            if k == 1 and np_ > 1:
+                continue
+            out = workdir / f"scale_{k}_{np_}.json"
+            cmd = [sys.executable, str(workdir / "scale.py"), str(workdir), str(workdir / "spec.json"), str(k),
+                   str(nsteps), neigh, str(out)]
+            if np_ > 1:
+                cmd = [mpirun_executable(), "-np", str(np_)] + cmd
+            _check(cmd, env=mpi_env())
+            r = json.loads(out.read_text())
+            r.update(ranks=np_, neigh=neigh, us_per_particle_step=1e6 * r["wall_s"] / (r["n"] * r["steps"]),
+                     bytes_per_particle=1024 * r["peak_rss_kB"] / r["n"])
+            rows.append(r)
+    return rows
+
+
+def time_to_solution(programs: list[Path], out: Path, jobs: int = 2) -> list[dict]:
+    rows = []
+    for prog in programs:
+        t0 = time.perf_counter()
+        res = subprocess.run([sys.executable, "-m", "lammps_triax", "run", str(prog), "--out", str(out), "--jobs",
+                              str(jobs), "--quiet", "--force"], capture_output=True, text=True)
+        rows.append({"program": str(prog), "wall_s": time.perf_counter() - t0, "returncode": res.returncode,
+                     "jobs": jobs, "tail": res.stdout.strip().splitlines()[-1:] if res.stdout else []})
+    return rows
+
+
+def run_bench(out: Path, sections=("per_step", "scaling"), steps: int = 20000, repeats: int = 3,
+              programs: Optional[list[Path]] = None, jobs: int = 2) -> dict:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    result = {"machine": machine(), "uptime_before": _uptime(),
+              "note": "ratios measured side by side in one run; absolute times depend on the machine and its load"}
+    with tempfile.TemporaryDirectory(dir=os.environ.get("LAMMPS_TRIAX_BENCH_TMP")) as tmp:
+        work = Path(tmp) if not os.environ.get("LAMMPS_TRIAX_BENCH_KEEP") else Path(os.environ["LAMMPS_TRIAX_BENCH_KEEP"])
+        if "per_step" in sections:
+            result["per_step"] = per_step(work / "per_step", steps=steps, repeats=repeats)
+            _print_per_step(result["per_step"])
+        if "scaling" in sections:
+            result["scaling"] = scaling(work / "scaling")
+            for r in result["scaling"]:
+                print(f"scaling: N={r['n']:>7} ranks={r['ranks']} {r['us_per_particle_step']:.3f} us/particle-step, "
+                      f"{r['bytes_per_particle']:.0f} B/particle peak RSS")
+        if "tts" in sections and programs:
+            result["time_to_solution"] = time_to_solution(programs, work / "tts", jobs=jobs)
+            for r in result["time_to_solution"]:
+                print(f"time to solution: {r['program']}: {r['wall_s'] / 60:.1f} min with --jobs {r['jobs']}")
+    result["uptime_after"] = _uptime()
+    atomic_write_json(out / "bench.json", result)
+    print(f"wrote {out / 'bench.json'}")
+    return result
+
+
+def _print_per_step(r: dict) -> None:
+    for k in ("driver", "deck", "yade"):
+        if f"{k}_particle_steps_per_s_median" in r:
+            print(f"per-step: {k:6s} {r[f'{k}_particle_steps_per_s_median'] / 1e6:6.2f} M particle-steps/s (median), "
+                  f"{r[f'{k}_particle_steps_per_s_max'] / 1e6:6.2f} (best) over {r['repeats']} repeats")
+    if "lammps_over_yade" in r:
+        print(f"per-step: lammps_triax deck / YADE = {r['lammps_over_yade']:.2f}, driver / YADE = {r['driver_over_yade']:.2f}")
+    print(f"per-step: driver overhead vs deck = {100 * r['driver_overhead']:+.1f} %")
+
+
+def add_cli(sub) -> None:
+    b = sub.add_parser("bench", help="benchmarks (per-step cost vs YADE, scaling, time to solution); writes bench.json")
+    b.add_argument("--out", type=Path, default=Path("analysis/bench"))
+    b.add_argument("--sections", nargs="*", default=["per_step", "scaling"], choices=["per_step", "scaling", "tts"])
+    b.add_argument("--steps", type=int, default=20000)
+    b.add_argument("--repeats", type=int, default=3)
+    b.add_argument("--programs", nargs="*", type=Path, default=None, help="programs for the time-to-solution section")
+    b.add_argument("--jobs", type=int, default=2)
+    b.set_defaults(func=lambda a: run_bench(a.out, a.sections, a.steps, a.repeats, a.programs, a.jobs) and 0)

@@ -1,0 +1,176 @@
+"""HPC export: one self-contained LAMMPS deck per run, rendered from the same templates as
+the Python driver (``templates/deck.lmp.j2`` strings together ``setup.lmp.j2`` and each
+stage's begin/end macros with the ``chunk_loop`` macro), so the deck runs with
+``mpirun -np N lmp -in in.lmp`` and needs no Python.
+
+Layout written by :func:`export_program`::
+
+    DECK_DIR/<program>/
+        README.md            how to run the decks (serial, MPI, job arrays)
+        jobs.txt             one line per run: folder and command line (for job arrays)
+        submit_slurm.sh      a SLURM array script reading jobs.txt
+        <run>/in.lmp         the deck
+        <run>/cloud.data     the initial particle cloud
+        <run>/spec.json      the run's spec and plan (used by ``collect``)
+
+:func:`collect` turns a finished deck folder into a run folder (run.json with status and
+stage summaries parsed from the deck's ``STAGE_DONE`` lines) that ``lammps-triax plot`` and
+the analysis package read exactly as a Python run's folder.
+"""
+from __future__ import annotations
+
+import datetime as _dt
+import os
+import re
+import shlex
+import subprocess
+import warnings
+from pathlib import Path
+from typing import Optional
+
+from ..io import atomic_write_json, atomic_write_text, read_json
+from ..program import load_program
+from ..specs import RunSpec
+from .plan import RunPlan, build_plan, write_cloud_data
+from .render import render_deck
+
+DECK = "in.lmp"
+
+
+def export_run(spec: RunSpec, folder, plan: Optional[RunPlan] = None) -> Path:
+    """Write one run's deck folder; returns the path of ``in.lmp``."""
+    from .runner import plan_record, versions
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    plan = plan or build_plan(spec)
+    ctx = plan.context()
+    ctx["restart_each_stage"] = spec.output.restart_each_stage
+    write_cloud_data(folder / ctx["data_file"], plan)
+    atomic_write_text(folder / DECK, render_deck(plan, ctx))
+    atomic_write_json(folder / "spec.json", {"name": spec.name, "spec": spec.to_dict(), "plan": plan_record(plan),
+                                             "exported": _dt.datetime.now().isoformat(timespec="seconds"),
+                                             "versions": versions()})
+    return folder / DECK
+
+
+def export_program(program_path, out) -> list[Path]:
+    prog = load_program(program_path)
+    base = Path(out) / prog.name
+    decks = []
+    for spec in prog.runs:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            decks.append(export_run(spec, base / spec.name))
+    lines = [f"{spec.name} cd {spec.name} && mpirun -np ${{NP:-1}} lmp -in {DECK} -log log.lammps" for spec in prog.runs]
+    atomic_write_text(base / "jobs.txt", "\n".join(lines) + "\n")
+    atomic_write_text(base / "submit_slurm.sh", _SLURM.format(n=len(prog.runs)))
+    os.chmod(base / "submit_slurm.sh", 0o755)
+    atomic_write_text(base / "README.md", _README.format(name=prog.name, n=len(prog.runs),
+                                                         runs="\n".join(f"- `{s.name}/`" for s in prog.runs)))
+    return decks
+
+
+_SLURM = """#!/bin/bash
+# One array task per run (line of jobs.txt). Adjust partition, time and tasks to your cluster.
+#SBATCH --array=1-{n}
+#SBATCH --ntasks=4
+#SBATCH --time=04:00:00
+set -euo pipefail
+cd "$(dirname "$0")"
+line=$(sed -n "${{SLURM_ARRAY_TASK_ID}}p" jobs.txt)
+run=${{line%% *}}
+cd "$run"
+srun lmp -in in.lmp -log log.lammps
+"""
+
+_README = """# LAMMPS decks: {name}
+
+Exported by `lammps-triax export`; {n} run(s), one folder each:
+
+{runs}
+
+Each folder holds `in.lmp` (all stages), `cloud.data` (the initial particles) and
+`spec.json` (what was asked for). Run a deck where it lies:
+
+    cd <run>
+    lmp -in in.lmp                       # serial
+    mpirun -np 4 lmp -in in.lmp          # MPI (pair granular has no OpenMP variant)
+
+A deck writes the same `history.csv`, restart files and dumps as the Python driver, and prints
+`STAGE_DONE` lines; it stops with `quit 2` and an `ERROR:` line if a stage misses its end
+criterion. `jobs.txt` has one line per run (folder, command) for job arrays;
+`submit_slurm.sh` is an example array script. Afterwards
+
+    lammps-triax collect <this folder or a run folder>
+
+turns the finished folders into run folders (run.json) that `lammps-triax plot` and the
+analysis package read.
+
+Note (LAMMPS 22 Jul 2025): with more than one MPI rank, atoms migrating between ranks can hand a
+contact to its other particle, which negates its rolling spring in this LAMMPS version; serial
+decks avoid it (see the lammps_triax README).
+"""
+
+_STAGE_DONE = re.compile(r"^STAGE_DONE (\d+) (\S+) step (\S+)((?: \S+ \S+)*)$")
+
+
+def collect(folder) -> list[Path]:
+    """Turn finished deck run folders (folder itself or its sub-folders) into run folders."""
+    folder = Path(folder)
+    runs = [folder] if (folder / "spec.json").exists() else sorted(p.parent for p in folder.glob("*/spec.json"))
+    if not runs:
+        raise FileNotFoundError(f"no exported deck (spec.json) in {folder}")
+    out = []
+    for run in runs:
+        meta = read_json(run / "spec.json")
+        log = run / "log.lammps"
+        text = log.read_text() if log.exists() else ""
+        stages = []
+        for line in text.splitlines():
+            m = _STAGE_DONE.match(line.strip())
+            if m:
+                i, label, step, rest = m.groups()
+                kv = rest.split()
+                state = {k: float(v) for k, v in zip(kv[::2], kv[1::2])}
+                stages.append({"index": int(i), "label": label, "end_step": int(float(step)), "complete": True,
+                               "restart": f"stage{i}_{label}.restart", **state})
+        n_stages = len(meta["plan"]["stages"])
+        status = "complete" if len(stages) == n_stages else "failed"
+        err = next((ln.strip() for ln in text.splitlines() if ln.strip().startswith("ERROR")), None)
+        record = {"name": meta["name"], "status": status, "source": "deck",
+                  "reason": None if status == "complete" else (err or f"{len(stages)} of {n_stages} stages finished"),
+                  "spec": meta["spec"], "seed": meta["spec"]["sample"]["seed"], "plan": meta["plan"],
+                  "stages": stages, "versions": meta.get("versions", {})}
+        from .runner import summarise
+        if (run / "history.csv").exists():
+            record["summary"] = summarise(run, record)
+        atomic_write_json(run / "run.json", record)
+        out.append(run / "run.json")
+    return out
+
+
+def run_deck(folder, np: int = 1, timeout: Optional[float] = None) -> subprocess.CompletedProcess:
+    """Run an exported deck with this environment's ``lmp`` (and ``mpirun`` for np > 1)."""
+    from .._mpi import lmp_executable, mpi_env, mpirun_executable
+    cmd = [lmp_executable(), "-in", DECK, "-log", "log.lammps", "-screen", "none", "-nocite"]
+    if np > 1:
+        cmd = [mpirun_executable(), "-np", str(np)] + cmd
+    return subprocess.run(cmd, cwd=folder, env=mpi_env(), capture_output=True, text=True, timeout=timeout)
+
+
+def add_cli(sub) -> None:
+    e = sub.add_parser("export", help="write self-contained LAMMPS decks (one folder per run)")
+    e.add_argument("program", type=Path)
+    e.add_argument("--out", type=Path, required=True, help="deck folder")
+    e.set_defaults(func=lambda a: print("\n".join(str(p) for p in export_program(a.program, a.out))) or 0)
+    c = sub.add_parser("collect", help="turn a finished deck folder into run folders")
+    c.add_argument("deck_dir", type=Path)
+
+    def _collect(a):
+        bad = 0
+        for p in collect(a.deck_dir):
+            rec = read_json(p)
+            print(f"{p.parent}: {rec['status']}" + (f" — {rec['reason']}" if rec["reason"] else ""))
+            bad += rec["status"] != "complete"
+        return 1 if bad else 0
+    c.set_defaults(func=_collect)

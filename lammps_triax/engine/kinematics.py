@@ -1,0 +1,184 @@
+"""Affine periodic-cell kinematics (``numerics.remap = "affine"``): YADE's cell, in LAMMPS.
+
+YADE's periodic cell (``Cell.homoDeform``, ``NewtonIntegrator``) gives every particle the
+cell's velocity field: v = u + L (x − c), L the velocity gradient, u the fluctuation.  Contacts
+then see the full relative motion in their tangential and rolling springs (images across the
+boundary too: their velocity differs by L h), and the Cundall damping acts on u only
+(``bodyFluctuationVel``).  LAMMPS' two choices each get one half wrong:
+
+* ``fix deform remap x`` maps positions affinely and keeps v = u: damping is right, but the
+  tangential springs miss the affine part of the relative velocity, (L l)_t for a branch l;
+* ``remap v`` moves only the box and shifts image velocities by the box rate: right for the
+  springs if the particles carry the field, but LAMMPS gives them none when a servo changes the
+  rate (and ``fix deform/pressure`` of this build stores that rate as a strain rate, wrong for
+  remap v), and ``fix damping/cundall`` damps the streaming velocity too.
+
+"affine" builds YADE's scheme from ``fix deform ... variable ... remap v`` and a per-atom force
+(templates/kinematics.j2 has the step-by-step timing).  With G = R_n/L_{n+1} the field the
+particles carry (the box rate they were given, diagonal plus xz for simple shear), K = (G_next −
+G)/dt the change to the rate the box takes next, u = v − G (x − c) and f the contact force, the force added is
+
+    F = m [(K − G²)(x − c) + G v] − γ f sgn(f (u + f dt/(2m)))          (per component)
+
+i.e. the impulse m K (x − c) dt that moves the field to the box's next rate (YADE: ``vel +=
+dVelGrad·pos``), the convective term m G u that keeps u free of the affine motion for a box
+whose length grows linearly (YADE's ``prevVelGrad·vel`` for its exponential one), and YADE's
+second-order Cundall damping of u (``cundallDamp2nd``).  Rotations carry no field (diagonal L),
+so ``fix damping/cundall 0 γ`` keeps the angular damping.
+
+Evidence (tests/test_yade_crosscheck.py, analysis/yade_crosscheck.py): the same 250-sphere
+packing sheared drained to 1 % in YADE and LAMMPS gives q = 93.95 kPa (YADE), 93.86 (affine),
+73.37 (remap x), 79.63 (remap v); eps_v 0.505 %, 0.506 %, 0.421 %, 0.874 %.
+
+This module holds the Python side: the driver's ``fix external`` callback computes F with the
+numpy expression :func:`affine_force` — the operations of the atom-style variables ``k_f*`` of
+the template in the same order, so the Python-driven run and the exported deck (which uses the
+variables) agree to the last bit (tests/test_export.py).
+"""
+from __future__ import annotations
+
+import ctypes
+from typing import Optional
+
+import numpy as np
+
+FIX_ID = "kin"       # templates/kinematics.j2: fix kin (external or addforce)
+RATE_FIX = "kR"      # templates/kinematics.j2: the box's next rates R_{n+1} (x, y, z[, xz])
+
+
+def affine_force(x, v, f, m, c, G, A, gamma, hdt, Gxz=0.0, Axz=0.0, out=None):
+    """F = m [A (x − c) + G v] − γ f sgn(f (v − G (x − c) + hdt f/m)), A = K − G² (module docstring).
+
+    ``x, v, f``: (n, 3); ``m``: (n,); ``c, G, A``: (3,); with a tilt the x component also gets
+    A_xz (z − c_z) + G_xz v_z in the field part and − G_xz (z − c_z) in u.  Operation order is
+    that of ``k_f*`` in templates/kinematics.j2 (LAMMPS evaluates its formulas left to right).
+    """
+    m1 = m[:, None]
+    d = x - c
+    if Gxz == 0.0 and Axz == 0.0:
+        field = m1 * (A * d + G * v)
+        w = f * ((v - G * d) + (hdt * f) / m1)
+    else:
+        field = np.empty_like(d)
+        field[:, 1:] = m1 * (A[1:] * d[:, 1:] + G[1:] * v[:, 1:])
+        field[:, 0] = m * ((((A[0] * d[:, 0]) + (Axz * d[:, 2])) + (G[0] * v[:, 0])) + (Gxz * v[:, 2]))
+        u = v - G * d
+        u[:, 0] = (v[:, 0] - G[0] * d[:, 0]) - Gxz * d[:, 2]
+        w = f * (u + (hdt * f) / m1)
+    damp = (gamma * f) * np.where(w >= 0, 1.0, -1.0)
+    if out is None:
+        return field - damp
+    np.subtract(field, damp, out=out)
+    return out
+
+
+def _g(x: float) -> float:
+    """The value a template writes for ``x`` (render._g: 12 significant digits)."""
+    from .render import _g as fmt
+    return float(fmt(x))
+
+
+class AffineCallback:
+    """``fix external`` callback of templates/kinematics.j2 for one stage.
+
+    The field G is the rate given the call before (what LAMMPS' ``fix kP`` keeps), the next rates
+    come from ``fix kR``; everything else is the template's arithmetic.
+    """
+
+    def __init__(self, lmp, damping: float, dt: float, tilt: bool):
+        self.lmp = lmp
+        self.gamma = _g(damping)
+        self.hdt = _g(0.5 * dt)
+        self.dt = float(lmp.extract_global("dt"))
+        self.s0 = int(round(lmp.extract_variable("k_s0")))
+        self.tilt = tilt
+        self.prev: Optional[tuple] = None
+        self.c: Optional[np.ndarray] = None
+        # direct views of the box (members of LAMMPS' Domain: fixed addresses) and a cache of
+        # numpy views of the per-atom arrays (re-made when LAMMPS reallocates them)
+        lib, h = lmp.lib, lmp.lmp
+        self._lib, self._h = lib, h
+        lib.lammps_extract_global.restype = ctypes.c_void_p
+        self._lo = np.frombuffer((ctypes.c_double * 3).from_address(lib.lammps_extract_global(h, b"boxlo")))
+        self._hi = np.frombuffer((ctypes.c_double * 3).from_address(lib.lammps_extract_global(h, b"boxhi")))
+        self._xz = ctypes.c_double.from_address(lib.lammps_extract_global(h, b"xz"))
+        self._views: dict = {}
+        self._cfunc = lmp.FIX_EXTERNAL_CALLBACK_FUNC(self._raw)  # keep a reference: LAMMPS holds the pointer
+        lib.lammps_set_fix_external_callback(h, FIX_ID.encode(), self._cfunc, None)
+
+    def _atom(self, name: bytes, n: int, cols: int):
+        lib = self._lib
+        lib.lammps_extract_atom.restype = ctypes.c_void_p
+        p = lib.lammps_extract_atom(self._h, name)
+        addr = ctypes.c_void_p.from_address(p).value if cols else p  # double** -> its data; double* as is
+        return self._view(addr, n, cols)
+
+    def _view(self, addr: int, n: int, cols: int):
+        key = (addr, n, cols)
+        v = self._views.get(key)
+        if v is None:
+            buf = (ctypes.c_double * (n * max(cols, 1))).from_address(addr)
+            v = np.frombuffer(buf).reshape(n, cols) if cols else np.frombuffer(buf)
+            if len(self._views) > 64:
+                self._views.clear()
+            self._views[key] = v
+        return v
+
+    def _rate(self, i: int) -> float:
+        """Element i of fix kR's global vector (lammps_extract_fix allocates it: freed here)."""
+        lib = self._lib
+        lib.lammps_extract_fix.restype = ctypes.POINTER(ctypes.c_double)
+        p = lib.lammps_extract_fix(self._h, RATE_FIX.encode(), 0, 1, i, 0)  # global, vector
+        val = p[0]
+        lib.lammps_free(p)
+        return val
+
+    def _raw(self, _caller, step, nlocal, _tag, x_ptr, f_ptr):
+        n = int(nlocal)
+        lo, hi = self._lo, self._hi
+        L = hi - lo
+        xz = self._xz.value if self.tilt else 0.0
+        dt = self.dt
+        on = 1.0 if step > self.s0 else 0.0
+        on2 = step > self.s0 + 1
+        R = [self._rate(i) for i in range(4 if self.tilt else 3)]
+        # the field the particles carry: the rates they were given the step before (fix kP)
+        P = self.prev if self.prev is not None else [0.0] * len(R)
+        self.prev = R
+        # the template's equal-style variables k_G*, k_A*, k_c*; a reference v_name to one inside
+        # another formula reads it back as text with 15 digits (LAMMPS Variable::retrieve), so do we
+        G = _r15(np.array(P[:3]) / L) if on2 else np.zeros(3)
+        A = _r15(on * (np.array(R[:3]) / L - G) / dt - G * G)
+        Gxz = Axz = 0.0
+        if self.tilt:
+            Gxz = _r15((P[3] - G[0] * xz) / L[2]) if on2 else 0.0
+            Axz = _r15(on * (((R[3] - (R[0] / L[0]) * xz) / L[2]) - Gxz) / dt - Gxz * (G[0] + G[2]))
+        if self.c is None:  # fix deform keeps the centre of the box where it is
+            self.c = _r15(0.5 * (lo + hi))
+        x = self._view(ctypes.cast(x_ptr[0], ctypes.c_void_p).value, n, 3)
+        out = self._view(ctypes.cast(f_ptr[0], ctypes.c_void_p).value, n, 3)
+        v = self._atom(b"v", n, 3)
+        f = self._atom(b"f", n, 3)
+        m = self._atom(b"rmass", n, 0)
+        affine_force(x, v, f, m, self.c, G, A, self.gamma, self.hdt, Gxz, Axz, out=out)
+
+
+def _r15(a):
+    """A value as LAMMPS reads an equal-style variable back inside another formula ("%.15g")."""
+    if np.ndim(a) == 0:
+        return float("%.15g" % a)
+    return np.array([float("%.15g" % a[0]), float("%.15g" % a[1]), float("%.15g" % a[2])])
+
+
+def _lammps():
+    from .._mpi import lammps_module
+    return lammps_module()
+
+
+def attach(lmp, ctx: dict) -> Optional[AffineCallback]:
+    """Give the stage's ``fix kin`` (style external) its callback; None if the stage has none."""
+    if ctx.get("remap") != "affine" or ctx.get("affine_forces") != "callback" or not lmp.has_id("fix", FIX_ID):
+        return None
+    lm = _lammps()
+    tilt = lmp.extract_fix("kP", lm.LMP_STYLE_GLOBAL, lm.LMP_SIZE_VECTOR) == 4  # kP also keeps the xz rate
+    return AffineCallback(lmp, ctx["damping"], ctx["dt"], tilt)

@@ -1,0 +1,156 @@
+"""Run a list of specs, in parallel processes, and return their histories.
+
+Each spec runs in its own folder ``OUT/<spec.name>-<key>``, ``key`` a hash of the spec, so a
+folder holds exactly one spec and a complete run of the same spec is reused instead of run
+again (sweeps that share runs, or a study run twice into the same folder, pay once).  Failed
+runs are reported, not raised: a sweep goes on and the caller decides.
+
+>>> res = run_specs([spec_a, spec_b], "runs/sweep", jobs=2)      # doctest: +SKIP
+>>> res[0].history.head()                                         # doctest: +SKIP
+"""
+from __future__ import annotations
+
+import atexit
+import concurrent.futures as cf
+import hashlib
+import json
+import multiprocessing as mp
+import time
+import traceback
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional
+
+import pandas as pd
+
+from .specs import RunSpec
+
+
+def spec_key(spec: RunSpec) -> str:
+    """First 12 hex digits of the SHA-1 of the spec as sorted JSON (same spec, same key)."""
+    text = json.dumps(spec.to_dict(), sort_keys=True, default=str)
+    return hashlib.sha1(text.encode()).hexdigest()[:12]
+
+
+def run_folder(spec: RunSpec, out) -> Path:
+    return Path(out) / f"{spec.name}-{spec_key(spec)}"
+
+
+@dataclass
+class SweepResult:
+    """One run of a sweep: ``status`` is ``complete``, ``reused`` (an earlier complete run) or ``failed``."""
+
+    spec: RunSpec
+    folder: Path
+    status: str
+    wall_s: float = 0.0
+    error: str = ""
+    _history: Optional[pd.DataFrame] = None
+
+    @property
+    def ok(self) -> bool:
+        return self.status in ("complete", "reused")
+
+    @property
+    def history(self) -> Optional[pd.DataFrame]:
+        """history.csv of the run (None if it failed)."""
+        if self._history is None and self.ok:
+            from .history import read_history
+            self._history = read_history(self.folder)
+        return self._history
+
+
+def _complete(spec: RunSpec, folder: Path) -> bool:
+    try:
+        rec = json.loads((folder / "run.json").read_text())
+    except (OSError, ValueError):
+        return False
+    same = json.loads(json.dumps(spec.to_dict(), default=str)) == rec.get("spec")
+    return rec.get("status") == "complete" and same and (folder / "history.csv").exists()
+
+
+def _run_one(spec: RunSpec, folder: Path) -> tuple[str, float, str]:
+    from .engine.runner import run_spec
+    t0 = time.perf_counter()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            rec = run_spec(spec, folder, force=True, progress=False)
+        return rec.get("status", "failed"), time.perf_counter() - t0, rec.get("reason") or ""
+    except Exception as exc:  # noqa: BLE001 - a sweep reports and goes on
+        return "failed", time.perf_counter() - t0, f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}"
+
+
+_POOL: Optional[cf.ProcessPoolExecutor] = None
+_POOL_JOBS = 0
+
+
+def _pool(jobs: int) -> cf.ProcessPoolExecutor:
+    """A process pool kept between calls.  Workers are forked where the platform can (a forked
+    worker runs LAMMPS fine even after the parent ran it in-process, and scripts without a
+    ``__main__`` guard keep working), spawned elsewhere."""
+    global _POOL, _POOL_JOBS
+    if _POOL is None or _POOL_JOBS != jobs:
+        shutdown()
+        method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
+        _POOL = cf.ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context(method))
+        _POOL_JOBS = jobs
+    return _POOL
+
+
+def shutdown() -> None:
+    """Stop the worker processes of the sweep pool (also done at exit)."""
+    global _POOL
+    if _POOL is not None:
+        _POOL.shutdown(wait=True, cancel_futures=True)
+        _POOL = None
+
+
+atexit.register(shutdown)
+
+
+def run_specs(specs: Sequence[RunSpec], out, jobs: int = 2, reuse: bool = True) -> list[SweepResult]:
+    """Run every spec (``jobs`` at a time; 1: in this process) and return the results in order.
+
+    Complete runs of the same spec found in ``out`` are reused unless ``reuse`` is False.
+    Two specs with the same name and content share one folder and run once.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    folders = [run_folder(s, out) for s in specs]
+    results: dict[Path, SweepResult] = {}
+    todo: dict[Path, RunSpec] = {}
+    for spec, folder in zip(specs, folders):
+        if folder in results or folder in todo:
+            continue
+        if reuse and _complete(spec, folder):
+            results[folder] = SweepResult(spec, folder, "reused")
+        else:
+            todo[folder] = spec
+    if jobs <= 1 or len(todo) <= 1:
+        for folder, spec in todo.items():
+            results[folder] = SweepResult(spec, folder, *_run_one(spec, folder))
+    elif todo:
+        ex = _pool(jobs)
+        futs = {ex.submit(_run_one, spec, folder): folder for folder, spec in todo.items()}
+        for fut in cf.as_completed(futs):
+            folder = futs[fut]
+            try:
+                status, wall, err = fut.result()
+            except Exception as exc:  # noqa: BLE001 - a crashed worker fails its run only
+                status, wall, err = "failed", 0.0, f"{type(exc).__name__}: {exc}"
+                shutdown()
+            results[folder] = SweepResult(todo[folder], folder, status, wall, err)
+    return [results[f] for f in folders]
+
+
+def histories(specs: Sequence[RunSpec], out, jobs: int = 2) -> list[pd.DataFrame]:
+    """The history DataFrames of :func:`run_specs`; raises RuntimeError naming the runs that failed."""
+    res = run_specs(specs, out, jobs=jobs)
+    bad = [r for r in res if not r.ok]
+    if bad:
+        raise RuntimeError("; ".join(f"{r.folder.name}: {r.error.splitlines()[0] if r.error else r.status}"
+                                     for r in bad))
+    return [r.history for r in res]

@@ -1,0 +1,236 @@
+"""Tests that hide an effect: synthetic "measured" data from the simulator with ONE mechanism
+switched on at a parameter drawn inside the test; the diagnosis, given the baseline without
+it, must name that mechanism and gain at least half of the held-out curve error back.
+
+Set-up (small, to fit CI): 200 spheres, periodic cell, drained to 4 % at 0.5 /s, two
+pressures (50 and 400 kPa) × two densities (μ_prep 0.03 and 0.2).  A measured test is the
+mean curve of three specimens (a lab specimen holds far more grains than a DEM sample; the
+pipeline is told this ratio of scatters, not the mechanism) plus measurement noise, with its
+relative density against the generating model's own limit void ratios.  The pipeline
+matches by relative density against the baseline's limits, uses four seeds, ranks six
+candidates, calibrates on the 50 kPa tests and measures the gain on the 400 kPa tests.
+
+CI runs three hidden mechanisms and the no-effect control (``-m 'not slow'``); the other
+mechanisms run in the slow suite (``-m slow``).  A pipeline that always names the same
+mechanism must fail these checks (``test_constant_answer_is_rejected``).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lammps_triax.discrepancy import mechanisms as M
+from lammps_triax.discrepancy.pipeline import Options, run_study
+from lammps_triax.discrepancy.ranking import rank_mechanisms
+from lammps_triax.discrepancy.synthetic import Noise, TestDef, generate, write_measured
+from lammps_triax.specs import Compress, Drained, Equilibrate, Output, RunSpec, Sample
+
+EPS = 0.04
+RATE = 0.5
+P0S = (50.0, 400.0)
+DENSITIES = (("dense", 0.03), ("medium", 0.2))
+SPECIMENS = 3
+GRID = (0.0, 0.02, 0.05, 0.1, 0.2, 0.3, 0.51)
+CTX = M.Context(p_ref=1e3 * math.sqrt(P0S[0] * P0S[1]))      # what the pipeline uses by default
+BASE = RunSpec(name="hid", sample=Sample(n=200, cloud_solid_fraction=0.35),
+               stages=(Compress(max_rate=4.0), Equilibrate(), Drained(rate=RATE, eps_a_end=EPS)),
+               output=Output(history_every=100))
+#: hidden parameter: (name, low, high, log-uniform); drawn with a generator seeded in the test
+DRAWS = {"interparticle_friction": ("mu", 0.50, 0.62, False),
+         "contact_stiffness": ("Ec", 550e6, 800e6, True),
+         "hertz_mindlin": ("p_ref", 90e3, 220e3, True),
+         "cohesion": ("gamma", 25.0, 40.0, False),
+         "rolling_resistance": ("eta", 0.8, 1.2, False),
+         "viscous_damping": ("zeta", 0.5, 0.8, False)}
+CI = ("interparticle_friction", "contact_stiffness", "cohesion")
+SLOW = tuple(m for m in DRAWS if m not in CI)
+MIN_GAIN = 0.5
+
+
+def definitions() -> list[TestDef]:
+    out = []
+    for i, (p0, (label, mu)) in enumerate((p, d) for p in P0S for d in DENSITIES):
+        out.append(TestDef(f"SYN-{label}-{p0:g}", "drained", p0, mu, EPS,
+                           tuple(100 + SPECIMENS * i + k for k in range(SPECIMENS))))
+    return out
+
+
+def options(figures: bool) -> Options:
+    return Options(seeds=(1, 2, 3, 4), signature_seeds=(1,), calibration_seeds=(1, 2), matching_seeds=(1, 2),
+                   max_strain=EPS, mu_grid=GRID, calibrate=[d.id for d in definitions() if d.p0_kPa == P0S[0]],
+                   maxiter=5, measured_scatter=1 / math.sqrt(SPECIMENS), figures=figures)
+
+
+def draw(name: str, rng: np.random.Generator) -> float:
+    _, lo, hi, log = DRAWS[name]
+    return float(math.exp(rng.uniform(math.log(lo), math.log(hi))) if log else rng.uniform(lo, hi))
+
+
+class Cases:
+    """Each case (hidden mechanism or None) computed once per session; all share one runs folder."""
+
+    def __init__(self, root):
+        self.root = root
+        # LAMMPS_TRIAX_HIDDEN_RUNS keeps the run folders between sessions (while developing)
+        self.runs = Path(os.environ.get("LAMMPS_TRIAX_HIDDEN_RUNS") or root / "runs")
+        self.done: dict = {}
+
+    def get(self, hidden):
+        if hidden in self.done:
+            return self.done[hidden]
+        t0 = time.perf_counter()
+        key = hidden or "none"
+        rng = np.random.default_rng(20240 + sorted(DRAWS).index(hidden) if hidden else 20239)
+        model, value = BASE, None
+        if hidden is not None:
+            mech = M.get(hidden)
+            value = draw(hidden, rng)
+            model = mech.apply(BASE, {DRAWS[hidden][0]: value}, CTX)
+        runs = self.runs
+        tests = generate(model, definitions(), self.root / "gen" / key, rate=RATE, rng=rng,
+                         noise=Noise(q_kPa=0.3, eps_v=1e-5), limit_mus=(GRID[0], GRID[-1]), jobs=2, runs_dir=runs)
+        folder = write_measured(self.root / "measured" / key, tests)
+        opts = dataclasses.replace(options(figures=hidden == CI[0]), runs_dir=str(runs))
+        study = run_study(folder, BASE, self.root / "out" / key, opts, log=lambda *a: None)
+        res = study.res
+        print(f"\nhidden {key} = {value}: {res['ranking']['decision']}; gain {res['gain']}; "
+              f"{time.perf_counter() - t0:.0f} s")
+        self.done[hidden] = (value, study)
+        return self.done[hidden]
+
+
+@pytest.fixture(scope="module")
+def cases(tmp_path_factory):
+    return Cases(tmp_path_factory.mktemp("hidden"))
+
+
+def verdict(res: dict, hidden) -> list[str]:
+    """What is wrong with a diagnosis, given the answer key (empty: it passes)."""
+    rk = res["ranking"]
+    if hidden is None:
+        problems = []
+        if res["cause"] is not None:
+            problems.append(f"named {res['cause']} although nothing was hidden")
+        if not rk["decision"].startswith("no significant discrepancy"):
+            problems.append(f"decision {rk['decision']!r} instead of 'no significant discrepancy'")
+        return problems
+    if res["cause"] != hidden:
+        return [f"named {res['cause']!r} instead of {hidden!r} ({rk['decision']})"]
+    problems = []
+    if rk["runner_up"] in (None, hidden):
+        problems.append(f"no proper runner-up ({rk['runner_up']})")
+    if not 0.0 < rk["scores"][hidden] <= 1.0:
+        problems.append(f"score {rk['scores'][hidden]} outside (0, 1]")
+    if res["gain"] is None or res["gain"] < MIN_GAIN:
+        problems.append(f"held-out gain {res['gain']} below {MIN_GAIN}")
+    return problems
+
+
+def _check(cases, hidden):
+    value, study = cases.get(hidden)
+    res = study.res
+    problems = verdict(res, hidden)
+    assert not problems, f"hidden {hidden} = {value}: " + "; ".join(problems)
+    if hidden is not None:
+        cal = res["calibration"]
+        assert cal["mechanism"] == hidden and len(cal["evaluations"]) >= 3
+        assert all(np.isfinite(e["objective"]) for e in cal["evaluations"])
+        assert cal["objective_after"] <= cal["objective_before"]
+        assert set(res["held_out_tests"]) == {d.id for d in definitions() if d.p0_kPa == P0S[1]}
+        for v in res["held_out"]["per_test"].values():
+            assert v["error_after"] < v["error_before"]
+
+
+def test_no_effect_control(cases):
+    _check(cases, None)
+
+
+PROGRAM = f"""
+name = "hid"
+[sample]
+n = 200
+cloud_solid_fraction = 0.35
+[output]
+history_every = 100
+[[stages]]
+kind = "compress"
+max_rate = 4.0
+[[stages]]
+kind = "equilibrate"
+[[stages]]
+kind = "drained"
+rate = {RATE}
+eps_a_end = {EPS}
+"""
+
+
+def test_cli_diagnose_reproduces_the_control(cases, tmp_path):
+    """``lammps-triax diagnose`` on the control's data with the same settings: the same decision,
+    and every run is found in the shared runs folder (nothing is simulated again)."""
+    import json
+    import subprocess
+    import sys
+    _, study = cases.get(None)
+    prog = tmp_path / "hid.toml"
+    prog.write_text(PROGRAM)
+    runs = cases.runs
+    before = sorted(p.name for p in runs.iterdir())
+    o = options(figures=False)
+    cmd = [sys.executable, "-m", "lammps_triax", "diagnose", str(cases.root / "measured" / "none"), "--baseline",
+           str(prog), "--out", str(tmp_path / "out"), "--runs-dir", str(runs), "--seeds", *map(str, o.seeds),
+           "--signature-seeds", *map(str, o.signature_seeds), "--calibration-seeds", *map(str, o.calibration_seeds),
+           "--max-strain", str(EPS), "--mu-grid", *map(str, GRID), "--mu-resolution", str(o.mu_resolution),
+           "--measured-scatter", str(o.measured_scatter), "--calibrate", *o.calibrate, "--maxiter", str(o.maxiter),
+           "--matching-seeds", *map(str, o.matching_seeds), "--no-figures"]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "cause: None" in out.stdout
+    res = json.loads((tmp_path / "out" / "diagnosis.json").read_text())
+    assert res["ranking"]["chi2_total"] == pytest.approx(study.res["ranking"]["chi2_total"], rel=1e-9)
+    assert sorted(p.name for p in runs.iterdir()) == before
+
+
+@pytest.mark.parametrize("hidden", CI)
+def test_hidden_mechanism_is_found(cases, hidden):
+    _check(cases, hidden)
+    if hidden == CI[0]:
+        out = cases.root / "out" / "interparticle_friction"
+        assert (out / "diagnosis.json").exists() and (out / "report.md").exists()
+        assert (out / "figures" / "ranking.png").exists() and (out / "figures" / "gain.png").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("hidden", SLOW)
+def test_hidden_mechanism_is_found_slow(cases, hidden):
+    _check(cases, hidden)
+
+
+def test_constant_answer_is_rejected(cases):
+    """Mutation check: replace the ranking by one that always names the same mechanism; the
+    checks above must then fail for every case but (at most) the one whose answer it is."""
+    computed = {h: cases.get(h) for h in (None, *CI)}
+    for const in M.runnable():
+        def ranker(d, sig, **kw):
+            r = rank_mechanisms(d, sig, **kw)
+            return dataclasses.replace(r, winner=const, runner_up=r.best if r.best != const else r.runner_up,
+                                       decision=f"{const} (constant answer)")
+        rejected = []
+        for hidden, (_, study) in computed.items():
+            honest = study.ranking
+            try:
+                r = study.name_cause(ranker)
+            finally:
+                study.ranking = honest
+            mutated = dict(study.res, cause=r.winner,
+                           ranking=dict(study.res["ranking"], winner=r.winner, runner_up=r.runner_up,
+                                        decision=r.decision))
+            if verdict(mutated, hidden):
+                rejected.append(hidden)
+        assert len(rejected) >= len(computed) - 1, f"constant answer {const} passed for {set(computed) - set(rejected)}"
+        assert None in rejected       # the control never accepts a named cause

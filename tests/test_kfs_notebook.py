@@ -1,0 +1,49 @@
+"""analysis/kfs_discrepancy.ipynb on its reduced set (150 spheres, 3 % strain, TMD8, TMD23,
+TMD10, TMU6): it runs headless against the KFS database and reports the study's numbers."""
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+KFSDB = ROOT.parent / "shared" / "kfsdb"
+nbformat = pytest.importorskip("nbformat")
+nbclient = pytest.importorskip("nbclient")
+pytestmark = pytest.mark.skipif(not (KFSDB / "tests.csv").exists(), reason="KFS database not at ../shared/kfsdb")
+
+
+def test_kfs_discrepancy_notebook_reduced(tmp_path):
+    out = tmp_path / "kfs"
+    env = {"KFS_DISCREPANCY_MODE": "reduced", "KFS_DISCREPANCY_OUT": str(out)}
+    nb = nbformat.read(ROOT / "analysis" / "kfs_discrepancy.ipynb", as_version=4)
+    old = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        nbclient.NotebookClient(nb, timeout=1800, kernel_name="python3",
+                                resources={"metadata": {"path": str(ROOT / "analysis")}}).execute()
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    errors = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs if o.output_type == "error"]
+    assert not errors, errors[0]["evalue"] if errors else ""
+    summary = json.loads((out / "summary.json").read_text())
+    res = json.loads((out / "diagnosis.json").read_text())
+    assert set(summary["baseline_errors"]) == {"TMD8", "TMD23", "TMD10", "TMU6"}
+    assert all(0 < v < 2 for v in summary["baseline_errors"].values())
+    assert res["matching"]["method"] == "relative_density" and res["matching"]["limit_p_kPa"] == 100
+    rd = {t["id"]: t["rd"] for t in res["tests"]}
+    assert rd["TMD23"] > rd["TMD8"] and [t["role"] for t in res["tests"] if t["id"] == "TMD10"] == ["held-out"]
+    mu = {t["id"]: t["mu_prep"] for t in res["tests"]}
+    assert mu["TMD23"] < mu["TMD8"]                   # the denser lab test gets the denser DEM sample
+    trends = {r["feature"] for r in res["discrepancies"] if r["kind"] == "trend"}
+    assert "n_E50" in trends                          # TMD8 (200 kPa) and TMD10 (400 kPa): a stiffness exponent
+    assert summary["decision"]
+    if summary["cause"] is not None:                  # a named cause comes with its calibration and gain
+        assert np.isfinite(summary["gain"]) and set(summary["held_out"]) == {"TMD10", "TMU6"}
+        assert (out / "figures" / "gain.png").exists()
+    assert (out / "report.md").exists() and (out / "figures" / "overlay_TMU6.png").exists()
