@@ -1,7 +1,9 @@
 """Rate study: how much the undrained stress path depends on the axial strain rate.
 
-The same sample (1000 spheres, periodic, p′0 = 200 kPa, μ_prep = 0.105 ≈ RD 0.62 of TMU2;
-serial runs are deterministic, so every rate starts from the identical packing) sheared
+The same sample (1000 spheres, periodic, p′0 = 200 kPa, μ_prep = 0.105, the study's value for
+TMU2 in Table 3.11; here it gives e0 = 0.650, a dense, dilative sample; serial runs are
+deterministic and the history interval is the same, so every rate starts from the identical
+packing) sheared
 undrained to ``--eps`` at each rate; prints p′ and q at 2 % and 5 % axial strain, the largest
 inertial number of the quasi-static rows and the wall time, and writes ``rate_study.csv``
 and ``rate_study.png`` (q–ε_a and q–p′) into ``--out``.
@@ -10,7 +12,11 @@ and ``rate_study.png`` (q–ε_a and q–p′) into ``--out``.
     python analysis/rate_study_undrained.py --n 300 --rates 0.08 0.02 --out runs/rs # reduced
 
 I = ε̇ d50 √(ρ/p′) is 9e-5 at 0.08 /s and 200 kPa (the study's Table 3.2); the run time grows
-as 1/rate (0.005 /s: about 2.6 million steps for 5 %).
+as 1/rate (0.005 /s: about 2.6 million steps for 5 %, an hour on a shared core).
+
+Measured (1000 spheres, e0 = 0.650, remap x): at 2 % p′ = 259.9 / 260.3 / 260.6 kPa and
+q = 243.4 / 243.3 / 243.3 kPa for 0.08 / 0.02 / 0.005 /s; at 5 % p′ = 417.2 / 411.7 / 406.3 and
+q = 431.3 / 424.0 / 416.9 kPa (0.08 /s is 2.7 % and 3.5 % above 0.005 /s, 0.02 /s 1.3 % and 1.7 %).
 """
 from __future__ import annotations
 
