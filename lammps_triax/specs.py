@@ -271,7 +271,7 @@ class DSS:
     tau_amp: float = 20e3            # Pa, shear stress amplitude
     rate: float = 0.001              # |shear strain rate| dγ/dt (1/s), γ = Δxz / H
     vertical: Literal["height", "stress"] = "height"
-    sigma_v: Optional[float] = None  # Pa, held vertical stress for vertical = "stress"; None: σzz at stage start
+    sigma_v: Optional[float] = None  # Pa, consolidation stress (relaxation, and held for "stress"); None: sample.p0
     gain: float = 100.0              # vertical servo gain (1/s) for vertical = "stress"
     max_rate: float = 1.0
     max_cycles: int = 100

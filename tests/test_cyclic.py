@@ -18,7 +18,9 @@ from lammps_triax.engine.runner import run_spec
 from lammps_triax.history import read_history
 from lammps_triax.specs import Compress, Cyclic, Equilibrate, Output
 
-Q_AMP = 30e3
+#: with the default (affine) cell kinematics the loose 250-sphere sample liquefies in about 5
+#: cycles at 40 kPa (with remap x already at 30 kPa)
+Q_AMP = 40e3
 LOOSE = 0.51
 
 
@@ -66,8 +68,6 @@ def test_mean_stress_falls_cycle_by_cycle(liquefied):
     assert (np.diff(cyc.p_at_max_rev_kPa.dropna()) < 0).all()
 
 
-@pytest.mark.xfail(reason="integration: the small test sample does not reach the liquefaction criterion with the "
-                          "final defaults; under re-calibration", strict=False)
 def test_stops_on_liquefaction_with_n_liq(liquefied):
     rec = json.loads((liquefied / "run.json").read_text())
     assert rec["status"] == "complete"

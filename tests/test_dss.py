@@ -58,10 +58,12 @@ def test_constant_volume_variant_keeps_the_cell(runs):
     u, shear, rev = _tables(runs / "height")
     assert (u.eps_a == 0).all() and (u.eps_v == 0).all()
     assert np.abs(u.e / u.e.iloc[0] - 1).max() <= 1e-12
-    # undrained: σ′v falls, r_u = 1 − σ′v/σ′v0 (constant total vertical stress; σ′v0 is taken
-    # when the stage opens, the first row comes from the next run's setup: 4e-9 apart)
-    sv0 = shear.sv_kPa.iloc[0]
-    np.testing.assert_allclose(shear.r_u, 1 - shear.sv_kPa / sv0, rtol=1e-6, atol=1e-8)
+    # undrained: σ′v falls, r_u = 1 − σ′v/σ′v0 (constant total vertical stress): one σ′v0 on every
+    # row, the first row's σ′v (taken when the stage opens; the row comes from the next run's
+    # setup, which recomputes the forces: 1e-8 apart)
+    sv0 = shear.sv_kPa / (1 - shear.r_u)
+    np.testing.assert_allclose(sv0, sv0.iloc[0], rtol=1e-8)
+    assert sv0.iloc[0] == pytest.approx(shear.sv_kPa.iloc[0], rel=1e-6)
     assert (np.diff(rev.sv_kPa[0::2]) < 0).all() and (np.diff(rev.sv_kPa[1::2]) < 0).all()
 
 

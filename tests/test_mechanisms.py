@@ -8,7 +8,6 @@ of a damped linear contact, e = exp(−πζ/√(1 − ζ²)).
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 import subprocess
 import sys

@@ -39,6 +39,20 @@ def record(folder):
 
 # -- failures -------------------------------------------------------------------------------
 
+def test_kinetic_energy_guard_stops_a_growing_instability(tmp_path):
+    """The time step 10× nominal with a check every 10 steps: the kinetic energy grows by more than
+    numerics.ke_jump within a chunk long before atoms are lost; the overlap guard is set wide
+    open so that this guard, not that one, must catch it."""
+    spec = tiny(numerics=Numerics(ke_jump=1.5, check_every=10, max_overlap=0.9))
+    plan = build_plan(spec)
+    plan.dt *= 10
+    with pytest.raises(RunFailed):
+        run_spec(spec, tmp_path, plan=plan, progress=False)
+    rec = record(tmp_path)
+    assert rec["status"] == "failed" and "kinetic energy jumped" in rec["reason"], rec["reason"]
+    assert "numerics.ke_jump = 1.5" in rec["reason"]
+
+
 def test_forced_blow_up_fails_with_reason_and_keeps_history(tmp_path):
     spec = tiny()
     plan = build_plan(spec)
@@ -61,15 +75,12 @@ def test_forced_blow_up_fails_with_reason_and_keeps_history(tmp_path):
 
 GUARDS = [
     (dict(numerics=Numerics(max_overlap=0.005)), "largest overlap is", "numerics.max_overlap = 0.005"),
-    pytest.param(dict(numerics=Numerics(ke_jump=1.5)), "kinetic energy jumped", "numerics.ke_jump = 1.5",
-                 marks=pytest.mark.xfail(reason="with the affine kinematics default the compression's kinetic energy "
-                                                "no longer grows 1.5x per chunk; needs a new trigger", strict=False)),
     (dict(stages=(Compress(max_steps=3000),)), "did not reach its end criterion within its budget of 3000 steps",
      "stages[0].max_steps"),
 ]
 
 
-@pytest.mark.parametrize("kw,what,key", GUARDS, ids=["overlap", "ke_jump", "servo_budget"])
+@pytest.mark.parametrize("kw,what,key", GUARDS, ids=["overlap", "servo_budget"])
 def test_guards_stop_the_stage_and_name_the_setting(tmp_path, kw, what, key):
     with pytest.raises(RunFailed):
         run_spec(tiny(**kw), tmp_path, progress=False)
@@ -93,8 +104,6 @@ def test_nan_state_stops_the_stage(tmp_path):
     assert len(read_history(tmp_path)) >= 1
 
 
-@pytest.mark.xfail(reason="timing-dependent: with the affine kinematics default the small run can finish before "
-                          "SIGTERM arrives; to be re-timed", strict=False)
 def test_sigterm_marks_the_run_failed(tmp_path):
     prog = tmp_path / "t.toml"
     prog.write_text(textwrap.dedent("""
@@ -103,7 +112,12 @@ def test_sigterm_marks_the_run_failed(tmp_path):
         output = { history_every = 200 }
         [[stages]]
         kind = "compress"
+        [[stages]]
+        kind = "drained"
+        rate = 0.1
+        eps_a_end = 0.1
     """))
+    # a run of about a minute: SIGTERM arrives long before it could finish
     hist = tmp_path / "o" / "t" / "t" / "history.csv"
     proc = subprocess.Popen([sys.executable, "-m", "lammps_triax", "run", str(prog), "--out", str(tmp_path / "o"),
                              "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

@@ -24,6 +24,7 @@ CASES = {
     "loose_eqstress": (0.3, "equal_stress", "x", 0.03),
     "dense": (0.0, "equal_strain", "x", 0.02),
     "dense_remap_v": (0.0, "equal_strain", "v", 0.02),
+    "loose_affine": (0.3, "equal_strain", "affine", 0.03),     # the default kinematics
 }
 
 
@@ -77,7 +78,7 @@ def test_inertial_number_is_logged(runs):
 
 def test_loose_contracts_dense_dilates(runs):
     """Undrained: contraction shows as p′ falling (Δu > 0), dilation as p′ rising (Δu < 0)."""
-    for name in ("loose", "loose_eqstress"):
+    for name in ("loose", "loose_eqstress", "loose_affine"):
         u = runs[name]
         at1 = np.interp(0.01, u.eps_a, u.p_kPa)
         assert at1 < 0.9 * u.p_kPa.iloc[0], (name, at1)

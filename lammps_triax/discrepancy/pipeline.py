@@ -40,12 +40,10 @@ under ``OUT/runs`` (reused when the same spec is asked again).
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import math
 import time
-import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -57,7 +55,7 @@ import pandas as pd
 from ..specs import Compress, Drained, Equilibrate, RunSpec, Undrained
 from .features import (curve_errors, curve_from_history, drained_features, friction_density_trend,
                        secant_modulus_MPa, stiffness_exponent, undrained_features)
-from .mechanisms import MECHANISMS, Context, Mechanism, get, library_table, runnable
+from .mechanisms import MECHANISMS, Context, get, library_table, runnable
 from .ranking import RankingResult, rank_mechanisms
 
 Matching = Literal["relative_density", "void_ratio"]
@@ -282,9 +280,10 @@ def _isotonic(y: np.ndarray) -> np.ndarray:
 class DensityLookup:
     """Void ratio after preparation against the preparation friction at one p′0 (mean over seeds).
 
-    The DEM's limit void ratios are e_min = e(μ_prep = 0) and e_max = e(μ_prep = largest of the
-    grid) at the limit pressure (``limits``; the study's 100 kPa), or at this p′0 when no limit
-    pressure is given; RD = (e_max − e0) / (e_max − e_min) with e0 at p′0.  Between grid points
+    e0 is the void ratio of the prepared specimen (end of the compress stage).  The DEM's limit
+    void ratios are e_min = e(μ_prep = 0) and e_max = e(μ_prep = largest of the grid) at the limit
+    pressure (``limits``; the study's 100 kPa), or at this p′0 when no limit pressure is given;
+    RD = (e_max − e0) / (e_max − e_min) with e0 at p′0.  Between grid points
     e0(μ) is interpolated linearly on its isotonic (non-decreasing) fit."""
 
     p0_kPa: float
@@ -321,6 +320,13 @@ class DensityLookup:
         return self.mu_for_e(self.e_max - rd * (self.e_max - self.e_min))
 
 
+def prepared_void_ratio(history: pd.DataFrame) -> float:
+    """e0 of a specimen: the void ratio at the end of its compress stage, i.e. as prepared (the
+    shearing friction is switched on afterwards), as in :mod:`lammps_triax.preparation`."""
+    comp = history[history["stage"] == "compress"]
+    return float(comp["e"].iloc[-1]) if len(comp) else float("nan")
+
+
 def preparation_spec(base: RunSpec, p0_kPa: float, mu: float, seed: int) -> RunSpec:
     """Compression and re-equilibration only (the lookup's runs)."""
     comp, equi = _prep_stages(base)
@@ -342,7 +348,7 @@ def density_lookups(base: RunSpec, p0s_kPa: Sequence[float], mu_grid: Sequence[f
     for (p, mu, s), r in zip(keys, res):
         if r.ok:
             rec = json.loads((r.folder / "run.json").read_text())
-            e.setdefault(p, {}).setdefault(mu, []).append(float(rec["stages"][-1]["e"]))
+            e.setdefault(p, {}).setdefault(mu, []).append(float(rec["stages"][0]["e"]))   # the prepared specimen
     limits = None
     if limit_p_kPa is not None:
         lim = e.get(limit_p_kPa, {})
@@ -468,6 +474,7 @@ class Study:
         self.timings: dict[str, float] = {}
         self.lookups: dict[float, DensityLookup] = {}
         self.sim: dict = {}            # (tag, test id, seed) -> curve
+        self.e_prep: dict = {}         # (tag, test id, seed) -> void ratio of the prepared specimen
         self.feat: dict = {}           # (tag, test id, seed) -> features
         self.lab_feat: dict[str, dict] = {}
         self.noise: Optional[pd.DataFrame] = None
@@ -498,6 +505,7 @@ class Study:
                 self.failures.append(f"{r.folder.name}: {(r.error or r.status).splitlines()[0]}")
                 continue
             c = curve_from_history(r.history, t.kind)
+            self.e_prep[(tag, t.id, seed)] = prepared_void_ratio(r.history)
             got[(tag, t.id, seed)] = c
             self.sim[(tag, t.id, seed)] = c
             self.feat[(tag, t.id, seed)] = curve_features(c, t.kind, t.eps_end)
@@ -743,8 +751,8 @@ class Study:
                 diff = [self.feat[("sig-density", t.id, s)].get(feat, np.nan) - self.feat[("base", t.id, s)].get(feat, np.nan)
                         for s in seeds]
                 self.sig_density[f"{t.id}:{feat}"] = float(np.mean(diff)) / dmu / self.sigma_d(t, feat) if seeds else np.nan
-            e_base = [float(self.sim[("base", t.id, s)]["e"].iloc[0]) for s in self.seeds_of("base", t.id)]
-            slope = (float(np.mean([self.sim[("sig-density", t.id, s)]["e"].iloc[0] - self.sim[("base", t.id, s)]["e"].iloc[0]
+            e_base = [self.e_prep[("base", t.id, s)] for s in self.seeds_of("base", t.id)]
+            slope = (float(np.mean([self.e_prep[("sig-density", t.id, s)] - self.e_prep[("base", t.id, s)]
                                     for s in seeds])) / dmu) if seeds else float("nan")
             de = t.e_target - float(np.mean(e_base))
             rd = t.rd if o.matching == "relative_density" else float("nan")
@@ -758,7 +766,7 @@ class Study:
         """Seed scatter of e0 at fixed μ_prep, pooled over the tests."""
         v, dof = 0.0, 0
         for t in self.tests:
-            e = [float(self.sim[("base", t.id, s)]["e"].iloc[0]) for s in self.seeds_of("base", t.id)]
+            e = [self.e_prep[("base", t.id, s)] for s in self.seeds_of("base", t.id)]
             if len(e) > 1:
                 v += float(np.var(e, ddof=1)) * (len(e) - 1)
                 dof += len(e) - 1

@@ -103,6 +103,8 @@ class TestDef:
     """A synthetic test to make: id, drained/undrained, p′0 (kPa), the preparation friction
     that sets its density, strain to shear to, and the seeds of its specimens."""
 
+    __test__ = False      # not a pytest test class, despite its name
+
     id: str
     kind: str
     p0_kPa: float
@@ -122,7 +124,7 @@ def generate(model, defs, out, rate: float, rng: np.random.Generator, noise: Noi
     the model's *own* limit void ratios (as a lab reports RD against its sand's limits):
     compressions at μ_prep = ``limit_mus`` at ``limit_p_kPa``.  Runs go to ``runs_dir`` (default OUT/runs)."""
     from .features import curve_from_history
-    from .pipeline import PlannedTest, density_lookups, mean_curve, spec_for_test
+    from .pipeline import PlannedTest, density_lookups, mean_curve, prepared_void_ratio, spec_for_test
     from ..sweep import run_specs
     out = Path(out)
     runs = Path(runs_dir) if runs_dir else out / "runs"
@@ -133,14 +135,16 @@ def generate(model, defs, out, rate: float, rng: np.random.Generator, noise: Noi
              for d in defs for s in d.seeds]
     res = run_specs([j[2] for j in jobs_], runs, jobs=jobs)
     curves: dict[str, list] = {}
+    e_prep: dict[str, list] = {}
     for (d, s, _), r in zip(jobs_, res):
         if not r.ok:
             raise RuntimeError(f"synthetic test {d.id}, seed {s} failed: {r.error}")
         curves.setdefault(d.id, []).append(curve_from_history(r.history, d.kind))
+        e_prep.setdefault(d.id, []).append(prepared_void_ratio(r.history))
     tests = []
     for d in defs:
         c = mean_curve(curves[d.id])
-        e0 = float(c["e"].iloc[0])
+        e0 = float(np.mean(e_prep[d.id]))          # as prepared (before the shearing friction is set)
         tests.append(SyntheticTest(d.id, d.kind, with_noise(c, d.kind, rng, noise), e0, lim.rd(e0),
                                    meta={"specimens": len(d.seeds)}))
     return tests

@@ -20,7 +20,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from .._mpi import lammps_module, mpi_rank_size
-from . import kinematics
+from . import kinematics, signals
 from .plan import STATE_VARS, RunPlan, StagePlan, write_cloud_data
 from .render import render_after_chunk, render_save_stage, render_setup, render_stage_begin, render_stage_end
 
@@ -128,6 +128,8 @@ class LammpsSession:
                 self.execute(f"run {n} start {s0} stop {s1} {opts}")
             except Exception as exc:  # LAMMPS errors (fix halt, lost atoms, ...) arrive as exceptions
                 raise RunFailed(stage, _lammps_message(exc), self._step_or_none()) from None
+            self._callback_error(stage)
+            signals.check()
             first = False
             if after:
                 self.execute(after)
@@ -148,6 +150,16 @@ class LammpsSession:
         self._stage_execute(stage, render_stage_end(stage, self.ctx))
         self._stage_execute(stage, render_save_stage(stage, self.ctx))
         return StageResult(stage.index, stage.label, steps, time.perf_counter() - t0, state)
+
+    def _callback_error(self, stage: StagePlan) -> None:
+        """Re-raise what the kinematics callback caught during the chunk (SIGTERM as itself)."""
+        err = self._kinematics.error if self._kinematics is not None else None
+        if err is None:
+            return
+        self._kinematics.error = None
+        if isinstance(err, (SystemExit, KeyboardInterrupt)):
+            raise err
+        raise RunFailed(stage, f"the affine-kinematics callback failed: {type(err).__name__}: {err}", self.step()) from err
 
     def _step_or_none(self) -> Optional[int]:
         """The current step, also after a LAMMPS error (None if LAMMPS cannot tell)."""

@@ -26,9 +26,12 @@ whose length grows linearly (YADE's ``prevVelGrad·vel`` for its exponential one
 second-order Cundall damping of u (``cundallDamp2nd``).  Rotations carry no field (diagonal L),
 so ``fix damping/cundall 0 γ`` keeps the angular damping.
 
-Evidence (tests/test_yade_crosscheck.py, analysis/yade_crosscheck.py): the same 250-sphere
-packing sheared drained to 1 % in YADE and LAMMPS gives q = 93.95 kPa (YADE), 93.86 (affine),
-73.37 (remap x), 79.63 (remap v); eps_v 0.505 %, 0.506 %, 0.421 %, 0.874 %.
+Evidence (tests/test_yade_crosscheck.py, analysis/yade_crosscheck.py): a periodic 108-sphere
+cluster compressed affinely gives every contact force of YADE to 5e-7 with "affine", no
+tangential force at all with remap x; 1000-sphere dense and loose samples (means of 3 seeds)
+sheared from the same state in both codes: initial stiffness within 0.6 % (remap x 27–31 % low),
+q at 1, 2, 5 % within 2.1 % (remap x 12–20 % low, remap v drained 14–25 % low), eps_v at 5 %
+within 0.013 % (remap x 0.4 %, remap v 0.65–0.9 % off).
 
 This module holds the Python side: the driver's ``fix external`` callback computes F with the
 numpy expression :func:`affine_force` — the operations of the atom-style variables ``k_f*`` of
@@ -92,6 +95,9 @@ class AffineCallback:
         self.dt = float(lmp.extract_global("dt"))
         self.s0 = int(round(lmp.extract_variable("k_s0")))
         self.tilt = tilt
+        # ctypes swallows an exception raised in a callback (the run would go on as if nothing
+        # happened): the first one is kept here and the driver re-raises it after the chunk
+        self.error: Optional[BaseException] = None
         self.prev: Optional[tuple] = None
         self.c: Optional[np.ndarray] = None
         # direct views of the box (members of LAMMPS' Domain: fixed addresses) and a cache of
@@ -134,6 +140,13 @@ class AffineCallback:
         return val
 
     def _raw(self, _caller, step, nlocal, _tag, x_ptr, f_ptr):
+        try:
+            self._forces(step, nlocal, x_ptr, f_ptr)
+        except BaseException as exc:  # noqa: BLE001 - SIGTERM's Terminated arrives here too
+            if self.error is None:
+                self.error = exc
+
+    def _forces(self, step, nlocal, x_ptr, f_ptr):
         n = int(nlocal)
         lo, hi = self._lo, self._hi
         L = hi - lo

@@ -310,12 +310,13 @@ def _cyclic_stage_plan(i: int, st, spec: RunSpec, dt: float, msgs: list[str]) ->
     else:
         if spec.sample.boundary != "periodic":
             raise SpecError(f"{key}.kind = 'dss' needs sample.boundary = 'periodic' (a triclinic periodic cell)")
-        if st.vertical == "stress" and spec.numerics.remap != "x":
-            raise SpecError(f"{key}.vertical = 'stress' needs numerics.remap = 'x' (fix deform/pressure stores "
-                            "the rate of a pressure-controlled side as a strain rate, wrong for remap v)")
-        params.update(amp=st.tau_amp, gamma_da_liq=st.gamma_da_liq, vertical=st.vertical, sigma_v=st.sigma_v,
+        if st.vertical == "stress" and spec.numerics.remap == "v":
+            raise SpecError(f"{key}.vertical = 'stress' needs numerics.remap = 'x' or 'affine' (fix deform/pressure "
+                            "stores the rate of a pressure-controlled side as a strain rate, wrong for remap v)")
+        sv = st.sigma_v or p0   # the consolidation stress: the shear-stress relaxation and the drained servo
+        params.update(amp=st.tau_amp, gamma_da_liq=st.gamma_da_liq, vertical=st.vertical, sigma_v=sv,
                       gain=st.gain, max_rate=st.max_rate, shear_file=f"stage{i}_shear.csv",
-                      relax_steps=st.relax_steps, relax_gain=st.relax_gain, relax_p=st.sigma_v or p0)
+                      relax_steps=st.relax_steps, relax_gain=st.relax_gain, relax_p=sv)
     budget = (2 * st.max_cycles + 1) * leg_steps
     return StagePlan(i, st.kind, st.kind, f"stages/{st.kind}.lmp.j2", budget, spec.numerics.check_every, st.rate,
                      params)

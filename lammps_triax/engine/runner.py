@@ -32,9 +32,7 @@ import hashlib
 import importlib.metadata as md
 import os
 import platform
-import signal
 import subprocess
-import threading
 import time
 from pathlib import Path
 from typing import Optional
@@ -45,6 +43,7 @@ from ..io import atomic_write_json, atomic_write_text, read_json
 from ..specs import RunSpec
 from .driver import LammpsSession, RunFailed
 from .plan import RunPlan, build_plan, prep_friction
+from .signals import Terminated, sigterm_deferred  # Terminated: part of this module's API
 
 #: files a run writes (removed by a forced restart of the run; anything else in the folder is kept)
 RUN_FILES = ("run.json", "history.csv", "input.lmp", "cloud.data", "log.lammps", "cycles.csv")
@@ -53,9 +52,6 @@ RUN_FILES = ("run.json", "history.csv", "input.lmp", "cloud.data", "log.lammps",
 class RunFolderError(RuntimeError):
     """The run folder cannot be used as asked (locked, complete, another spec, ...)."""
 
-
-class Terminated(SystemExit):
-    """SIGTERM arrived (batch systems send it before killing a job)."""
 
 
 class RunLock:
@@ -274,23 +270,6 @@ def _start_point(folder: Path, spec: RunSpec, previous: Optional[dict], force: b
     return len(done) + 1, done
 
 
-@contextlib.contextmanager
-def _sigterm_raises():
-    """Turn SIGTERM into an exception while a run is going, so that run.json says 'failed (terminated)'."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def handler(signum, frame):
-        raise Terminated(128 + signum)
-
-    old = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, old)
-
-
 def _reason(exc: BaseException) -> str:
     if isinstance(exc, RunFailed):
         return str(exc)
@@ -317,7 +296,7 @@ def run_spec(spec: RunSpec, folder, force: bool = False, resume: bool = False, p
     rank, nranks = mpi_rank_size()
     plan = plan or build_plan(spec)
     lock = RunLock(folder) if rank == 0 else None
-    with (lock or contextlib.nullcontext()), _sigterm_raises():
+    with (lock or contextlib.nullcontext()), sigterm_deferred():
         previous = _read_record(folder)
         start_stage, done_stages = _start_point(folder, spec, previous, force, resume)
         if start_stage is None:

@@ -1,0 +1,45 @@
+"""SIGTERM during a run: a flag that the driver turns into :class:`Terminated` between chunks.
+
+The handler must not raise: while LAMMPS runs, Python code executes only inside our ctypes
+callback (``fix external`` of the affine kinematics), and ctypes prints and swallows an
+exception raised there, so the run would go on to "complete".  The driver calls :func:`check`
+after every chunk (a chunk is ``numerics.check_every`` steps), which bounds the delay.
+"""
+from __future__ import annotations
+
+import contextlib
+import signal
+import threading
+
+
+class Terminated(SystemExit):
+    """SIGTERM arrived (batch systems send it before killing a job)."""
+
+
+_pending: list[int] = []
+
+
+def check() -> None:
+    """Raise :class:`Terminated` if SIGTERM arrived since the run started."""
+    if _pending:
+        raise Terminated(128 + _pending[0])
+
+
+@contextlib.contextmanager
+def sigterm_deferred():
+    """Record SIGTERM while a run is going (main thread only); :func:`check` raises it."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    _pending.clear()
+
+    def handler(signum, frame):
+        _pending.append(signum)
+
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+        check()     # arrived after the last chunk: the run is still not 'complete'
+    finally:
+        signal.signal(signal.SIGTERM, old)
+        _pending.clear()
