@@ -23,13 +23,15 @@ import pandas as pd
 
 from lammps_triax.engine.export import collect, export_run, run_deck
 from lammps_triax.history import read_history
-from lammps_triax.specs import Compress, Drained, Equilibrate, Output, RunSpec, Sample
+from lammps_triax.specs import Compress, Drained, Equilibrate, Material, Numerics, Output, RunSpec, Sample
 
 STRAINS = (0.01, 0.02, 0.05)
 
 
-def spec_for(n: int, seed: int, rate: float, eps: float, mu_prep: float) -> RunSpec:
-    return RunSpec(name=f"mpi_s{seed}", sample=Sample(n=n, seed=seed, mu_prep=mu_prep),
+def spec_for(n: int, seed: int, rate: float, eps: float, mu_prep: float, beta: float = 0.05,
+             remap: str = "affine") -> RunSpec:
+    return RunSpec(name=f"mpi_s{seed}", material=Material(beta=beta), sample=Sample(n=n, seed=seed, mu_prep=mu_prep),
+                   numerics=Numerics(remap=remap),
                    stages=(Compress(), Equilibrate(), Drained(rate=rate, eps_a_end=eps)),
                    output=Output(history_every=500))
 
@@ -54,10 +56,12 @@ def main(argv=None) -> int:
     ap.add_argument("--rate", type=float, default=0.5)
     ap.add_argument("--eps", type=float, default=0.05)
     ap.add_argument("--mu-prep", type=float, default=0.0)
+    ap.add_argument("--beta", type=float, default=0.05, help="rolling stiffness factor (0: no rolling resistance)")
+    ap.add_argument("--remap", default="affine", choices=("affine", "x", "v"), help="periodic-cell kinematics")
     a = ap.parse_args(argv)
     rows = []
     for seed in a.seeds:
-        spec = spec_for(a.n, seed, a.rate, a.eps + 0.002, a.mu_prep)
+        spec = spec_for(a.n, seed, a.rate, a.eps + 0.002, a.mu_prep, a.beta, a.remap)
         for np_ in (1, 2):
             d = a.out / f"s{seed}_np{np_}"
             if not (d / "run.json").exists():
@@ -79,7 +83,7 @@ def main(argv=None) -> int:
     s1, s2 = (df[df.ranks == r].set_index("seed")[cols] for r in (1, 2))
     diff = s2 - s1
     k = len(s1)
-    L = [f"{a.n} spheres, μ_prep {a.mu_prep}, drained at {a.rate} /s; {k} seeds; mean ± se over seeds", "",
+    L = [f"{a.n} spheres, μ_prep {a.mu_prep}, β {a.beta}, remap {a.remap}, drained at {a.rate} /s; {k} seeds; mean ± se over seeds", "",
          "| figure | 1 rank | 2 ranks | 2 − 1 (paired) | relative |", "|---|---|---|---|---|"]
     for c in cols:
         m1, m2, md = s1[c].mean(), s2[c].mean(), diff[c].mean()
