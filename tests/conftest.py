@@ -42,3 +42,24 @@ def analysis_runs(tmp_path_factory):
     kind one of drained, undrained, cyclic, walls; each made once per session, when first asked for."""
     from analysis_runs import RunCache
     return RunCache(tmp_path_factory.mktemp("analysis"))
+
+
+def execute_notebook(name: str, env: dict, timeout: int = 300):
+    """Run ``analysis/<name>`` in a fresh kernel with ``env`` set (its parameter cell reads it);
+    returns the executed notebook."""
+    import nbclient
+    import nbformat
+    analysis = Path(__file__).resolve().parents[1] / "analysis"
+    nb = nbformat.read(analysis / name, as_version=4)
+    old = {k: os.environ.get(k) for k in env}
+    os.environ.update({k: str(v) for k, v in env.items()})
+    try:
+        nbclient.NotebookClient(nb, timeout=timeout, kernel_name="python3",
+                                resources={"metadata": {"path": str(analysis)}}).execute()
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    return nb

@@ -1,11 +1,12 @@
 """analysis/kfs_discrepancy.ipynb on its reduced set (150 spheres, 3 % strain, TMD8, TMD23,
 TMD10, TMU6): it runs headless against the KFS database and reports the study's numbers."""
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+from conftest import execute_notebook
 
 ROOT = Path(__file__).resolve().parents[1]
 KFSDB = ROOT.parent / "shared" / "kfsdb"
@@ -17,18 +18,7 @@ pytestmark = pytest.mark.skipif(not (KFSDB / "tests.csv").exists(), reason="KFS 
 def test_kfs_discrepancy_notebook_reduced(tmp_path):
     out = tmp_path / "kfs"
     env = {"KFS_DISCREPANCY_MODE": "reduced", "KFS_DISCREPANCY_OUT": str(out)}
-    nb = nbformat.read(ROOT / "analysis" / "kfs_discrepancy.ipynb", as_version=4)
-    old = {k: os.environ.get(k) for k in env}
-    os.environ.update(env)
-    try:
-        nbclient.NotebookClient(nb, timeout=1800, kernel_name="python3",
-                                resources={"metadata": {"path": str(ROOT / "analysis")}}).execute()
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+    nb = execute_notebook("kfs_discrepancy.ipynb", env, timeout=1800)
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs if o.output_type == "error"]
     assert not errors, errors[0]["evalue"] if errors else ""
     summary = json.loads((out / "summary.json").read_text())

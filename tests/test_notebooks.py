@@ -1,31 +1,19 @@
 """The notebooks in analysis/ run headless (nbclient) against small runs made here, and the
 figures of a run (lammps_triax.plots) come out for drained and cyclic runs."""
-import os
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+from conftest import execute_notebook
 
 ROOT = Path(__file__).resolve().parents[1]
 nbformat = pytest.importorskip("nbformat")
 nbclient = pytest.importorskip("nbclient")
 
 
-def execute(name: str, env: dict) -> "nbformat.NotebookNode":
-    """Run a notebook of analysis/ in a fresh kernel with ``env`` set (its parameter cell reads it)."""
-    nb = nbformat.read(ROOT / "analysis" / name, as_version=4)
-    old = {k: os.environ.get(k) for k in env}
-    os.environ.update({k: str(v) for k, v in env.items()})
-    try:
-        nbclient.NotebookClient(nb, timeout=300, kernel_name="python3",
-                                resources={"metadata": {"path": str(ROOT / "analysis")}}).execute()
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-    return nb
+def execute(name: str, env: dict):
+    return execute_notebook(name, env)
 
 
 def outputs(nb, kind):

@@ -134,11 +134,25 @@ def test_python_api_gets_the_same_checks():
 
 def test_cyclic_amplitude_above_monotonic_strength_warns():
     data = {"name": "c", "sample": {"n": 300, "mu_prep": 0.3},
-            "stages": [{"kind": "compress"}, {"kind": "cyclic", "q_amp": 300e3}]}
-    with pytest.warns(UserWarning, match=r"stages\[1\].q_amp: amplitude 300 kPa is above the sample's monotonic "
+            "stages": [{"kind": "compress"}, {"kind": "equilibrate"}, {"kind": "cyclic", "q_amp": 300e3}]}
+    with pytest.warns(UserWarning, match=r"stages\[2\].q_amp: amplitude 300 kPa is above the sample's monotonic "
                                          r"strength M_e p′0 in triaxial extension = 187.7 kPa"):
         build_plan(program_from_dict(data).runs[0])
-    data["stages"][1]["q_amp"] = 60e3  # CSR 0.15: no warning
+    data["stages"][2]["q_amp"] = 60e3  # CSR 0.15: no warning
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        build_plan(program_from_dict(data).runs[0])
+
+
+def test_shearing_at_the_preparation_friction_warns():
+    """Only 'equilibrate' switches μ_prep to material.friction: a shear stage right after the
+    compression would shear a dense (μ_prep = 0) sample frictionless."""
+    data = {"name": "f", "sample": {"n": 300, "mu_prep": 0.0},
+            "stages": [{"kind": "compress"}, {"kind": "drained", "rate": 0.5, "eps_a_end": 0.01}]}
+    with pytest.warns(UserWarning, match=r"stages\[1\] \(drained\) shears at the preparation friction "
+                                         r"μ_prep = 0, not material.friction = 0.34"):
+        build_plan(program_from_dict(data).runs[0])
+    data["stages"].insert(1, {"kind": "equilibrate"})
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         build_plan(program_from_dict(data).runs[0])

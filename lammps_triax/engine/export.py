@@ -106,9 +106,11 @@ criterion. `jobs.txt` has one line per run (folder, command) for job arrays;
 turns the finished folders into run folders (run.json) that `lammps-triax plot` and the
 analysis package read.
 
-Note (LAMMPS 22 Jul 2025): with more than one MPI rank, atoms migrating between ranks can hand a
-contact to its other particle, which negates its rolling spring in this LAMMPS version; serial
-decks avoid it (see the lammps_triax README).
+Note (LAMMPS 22 Jul 2025, measured with analysis/mpi_vs_serial.py and mpi_shear_only.py, 1000
+spheres, 4 seeds): a whole deck on 2 ranks gives q at 5 % 6.4 % ± 2.6 % above the serial decks;
+the bias enters while the packing is prepared (compress, equilibrate), while a serially prepared
+packing sheared on 2 ranks agrees with the serial shear to 0.2 % ± 0.15 %. Run these decks
+serially (job arrays over jobs.txt), or prepare serially and shear in parallel.
 """
 
 _STAGE_DONE = re.compile(r"^STAGE_DONE (\d+) (\S+) step (\S+)((?: \S+ \S+)*)$")

@@ -217,6 +217,7 @@ def build_plan(spec: RunSpec) -> RunPlan:
     positions = random_cloud(classes.per_particle_diameters(), side, s.seed, periodic=s.boundary == "periodic")
     msgs: list[str] = []
     stages = [_stage_plan(i, st, spec, dt, msgs) for i, st in enumerate(spec.stages, start=1)]
+    _check_shear_friction(spec, msgs)
     walls = wall_plan(spec, classes)
     if walls is not None:  # the wall servo's gain and speed cap, as run (and logged in run.json)
         for sp in stages:
@@ -226,6 +227,21 @@ def build_plan(spec: RunSpec) -> RunPlan:
     for w in msgs:
         warnings.warn(w, stacklevel=2)
     return RunPlan(spec, classes, side, positions, dt, scale, pairs, stages, msgs, walls)
+
+
+def _check_shear_friction(spec: RunSpec, msgs: list[str]) -> None:
+    """Only an equilibrate stage switches μ_prep to material.friction: a shear stage before any
+    equilibrate stage shears at the preparation friction (a frictionless dense sample has about a
+    tenth of the strength), which is easy to miss in a program."""
+    mu = prep_friction(spec)
+    for i, st in enumerate(spec.stages, start=1):
+        if st.kind == "equilibrate":
+            mu = spec.material.friction
+        elif st.kind != "compress" and mu != spec.material.friction:
+            msgs.append(f"stages[{i - 1}] ({st.kind}) shears at the preparation friction μ_prep = {mu:g}, not "
+                        f"material.friction = {spec.material.friction:g}: put an 'equilibrate' stage before it "
+                        "to switch")
+            return
 
 
 def _check_rate(key: str, rate: float, p: float, spec: RunSpec, msgs: list[str]) -> None:
