@@ -21,9 +21,8 @@ import numpy as np
 import pandas as pd
 
 from lammps_triax._mpi import mpi_env, mpirun_executable
-from lammps_triax.history import read_history
+from mpi_vs_serial import figures      # the same figures as the whole-deck comparison
 
-STRAINS = (0.01, 0.02, 0.05)
 PROGRAM = """name = "m"
 sample = {{ n = {n}, mu_prep = {mu}, seed = {seed} }}
 output = {{ history_every = 500 }}
@@ -36,18 +35,6 @@ kind = "drained"
 rate = {rate}
 eps_a_end = {eps}
 """
-
-
-def figures(folder: Path) -> dict:
-    h = read_history(folder)
-    sh = h[h.stage == "drained"]
-    ea = sh.eps_a - sh.eps_a.iloc[0]
-    out = {}
-    for e in STRAINS:
-        out[f"q@{100 * e:g}"] = float(np.interp(e, ea, sh.q_kPa, right=np.nan))
-        out[f"p@{100 * e:g}"] = float(np.interp(e, ea, sh.p_kPa, right=np.nan))
-        out[f"eps_v@{100 * e:g}"] = 100 * float(np.interp(e, ea, sh.eps_v - sh.eps_v.iloc[0], right=np.nan))
-    return out
 
 
 def run(cmd, **kw):
