@@ -161,17 +161,16 @@ def test_limit_void_ratios_ordered_and_walls_looser(limits_both):
     assert 0.75 < per.e_max < 0.95
 
 
-def test_target_rd_run_reaches_its_rd(limits_both, cache, tmp_path):
-    """A program with target_rd: the calibration picks μ_prep, the run's e0 gives that RD ±0.02."""
-    from lammps_triax.engine.batch import run_program
-    lim = limits_both["periodic"]
-    prog = tmp_path / "rd.toml"
+def rd_program(tmp_path, cache, name: str, rd: float):
+    """A compress-only program with target_rd, and an output folder whose preparation cache holds
+    the limits computed above (so no limit compression runs again)."""
+    prog = tmp_path / f"{name}.toml"
     prog.write_text(textwrap.dedent(f"""
-        name = "rd"
+        name = "{name}"
         [sample]
         n = {N}
         p0 = 100e3
-        target_rd = 0.5
+        target_rd = {rd}
         [output]
         history_every = 500
         [[stages]]
@@ -179,8 +178,16 @@ def test_target_rd_run_reaches_its_rd(limits_both, cache, tmp_path):
     """))
     out = tmp_path / "out"
     (out / "_preparation").mkdir(parents=True)
-    for f in cache.glob("prep-*.json"):   # the limits computed above, as the cache would hold them
+    for f in cache.glob("prep-*.json"):
         (out / "_preparation" / f.name).write_text(f.read_text())
+    return prog, out
+
+
+def test_target_rd_run_reaches_its_rd(limits_both, cache, tmp_path):
+    """A program with target_rd: the calibration picks μ_prep, the run's e0 gives that RD ±0.02."""
+    from lammps_triax.engine.batch import run_program
+    lim = limits_both["periodic"]
+    prog, out = rd_program(tmp_path, cache, "rd", 0.5)
     assert run_program(prog, out, progress=False) == 0
     rec = json.loads((out / "rd" / "rd" / "run.json").read_text())
     e0 = rec["stages"][0]["e"]
@@ -196,22 +203,7 @@ def test_target_rd_run_reaches_its_rd(limits_both, cache, tmp_path):
 
 def test_unreachable_target_fails_clearly(limits_both, cache, tmp_path, capsys):
     from lammps_triax.cli import main
-    prog = tmp_path / "bad.toml"
-    prog.write_text(textwrap.dedent(f"""
-        name = "bad"
-        [sample]
-        n = {N}
-        p0 = 100e3
-        target_rd = 1.4
-        [output]
-        history_every = 500
-        [[stages]]
-        kind = "compress"
-    """))
-    out = tmp_path / "out"
-    (out / "_preparation").mkdir(parents=True)
-    for f in cache.glob("prep-*.json"):
-        (out / "_preparation" / f.name).write_text(f.read_text())
+    prog, out = rd_program(tmp_path, cache, "bad", 1.4)
     assert main(["run", str(prog), "--out", str(out), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "target RD 1.4" in err and "outside what mu_prep in [0, 0.51] reaches" in err

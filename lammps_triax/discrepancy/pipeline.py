@@ -1084,6 +1084,13 @@ def write_figures(study: Study, folder: Path) -> list[Path]:
     import matplotlib.pyplot as plt
     folder.mkdir(parents=True, exist_ok=True)
     paths = []
+
+    def save(fig, name: str) -> None:
+        fig.tight_layout()
+        fig.savefig(folder / name, dpi=90)
+        plt.close(fig)
+        paths.append(folder / name)
+
     has_after = any(k[0] == "after" for k in study.sim)
     cal_tag = study.calibration["best_tag"] if study.calibration else None
     for t in study.tests:
@@ -1111,11 +1118,7 @@ def write_figures(study: Study, folder: Path) -> list[Path]:
             ax.grid(alpha=0.3)
         axes[0].legend(fontsize=8)
         fig.suptitle(f"{t.id}: {t.kind}, p′0 = {t.p0_kPa:g} kPa, RD = {t.rd:.2f} ({t.role})")
-        fig.tight_layout()
-        p = folder / f"overlay_{t.id}.png"
-        fig.savefig(p, dpi=90)
-        plt.close(fig)
-        paths.append(p)
+        save(fig, f"overlay_{t.id}.png")
     disc = study.discrepancies()
     top = disc.dropna(subset=["z"]).head(15)
     if len(top):
@@ -1123,11 +1126,7 @@ def write_figures(study: Study, folder: Path) -> list[Path]:
         ax.barh([f"{a}: {b}" for a, b in zip(top["test"], top["feature"])][::-1], top["z"].to_numpy()[::-1], color="tab:purple")
         ax.set_xlabel("discrepancy (measured − simulated) / seed scatter")
         ax.grid(alpha=0.3)
-        fig.tight_layout()
-        p = folder / "discrepancies.png"
-        fig.savefig(p, dpi=90)
-        plt.close(fig)
-        paths.append(p)
+        save(fig, "discrepancies.png")
     if study.ranking is not None:
         fig, ax = plt.subplots(figsize=(7, 3.5))
         names = list(study.ranking.scores)
@@ -1136,11 +1135,7 @@ def write_figures(study: Study, folder: Path) -> list[Path]:
         ax.set_ylabel("explained fraction (%)")
         ax.tick_params(axis="x", rotation=30)
         ax.set_title(study.ranking.winner or "no mechanism named")
-        fig.tight_layout()
-        p = folder / "ranking.png"
-        fig.savefig(p, dpi=90)
-        plt.close(fig)
-        paths.append(p)
+        save(fig, "ranking.png")
     if study.calibration:
         ev = study.calibration["evaluations"]
         pname = study.calibration["parameters"][0]
@@ -1151,11 +1146,7 @@ def write_figures(study: Study, folder: Path) -> list[Path]:
         if get(study.calibration["mechanism"]).param(pname).log:
             ax.set_xscale("log")
         ax.grid(alpha=0.3)
-        fig.tight_layout()
-        p = folder / "calibration.png"
-        fig.savefig(p, dpi=90)
-        plt.close(fig)
-        paths.append(p)
+        save(fig, "calibration.png")
     if has_after and study.gain:
         per = study.gain["per_test"]
         fig, ax = plt.subplots(figsize=(7, 3.5))
@@ -1168,11 +1159,7 @@ def write_figures(study: Study, folder: Path) -> list[Path]:
         ax.set_xticks(x, ids, rotation=30)
         ax.set_ylabel("curve error (NRMSE)")
         ax.legend()
-        fig.tight_layout()
-        p = folder / "gain.png"
-        fig.savefig(p, dpi=90)
-        plt.close(fig)
-        paths.append(p)
+        save(fig, "gain.png")
     return paths
 
 
