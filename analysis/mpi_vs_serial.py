@@ -58,21 +58,30 @@ def main(argv=None) -> int:
     ap.add_argument("--mu-prep", type=float, default=0.0)
     ap.add_argument("--beta", type=float, default=0.05, help="rolling stiffness factor (0: no rolling resistance)")
     ap.add_argument("--remap", default="affine", choices=("affine", "x", "v"), help="periodic-cell kinematics")
+    ap.add_argument("--serial-jobs", type=int, default=1, help="serial decks run side by side first (faster; "
+                    "their wall times then share the machine)")
     a = ap.parse_args(argv)
+    def deck(seed: int, np_: int) -> Path:
+        d = a.out / f"s{seed}_np{np_}"
+        if not (d / "run.json").exists():
+            export_run(spec_for(a.n, seed, a.rate, a.eps + 0.002, a.mu_prep, a.beta, a.remap), d)
+            t0 = time.perf_counter()
+            r = run_deck(d, np=np_)
+            wall = time.perf_counter() - t0
+            if r.returncode != 0:
+                raise SystemExit(f"{d}: deck failed ({r.returncode}): {r.stdout[-500:]} {r.stderr[-500:]}")
+            (d / "wall_s.txt").write_text(f"{wall:.2f}\n")
+            collect(d)
+        return d
+
+    if a.serial_jobs > 1:  # the serial decks side by side first (their wall times then share the machine)
+        from concurrent.futures import ThreadPoolExecutor
+        with ThreadPoolExecutor(a.serial_jobs) as ex:
+            list(ex.map(lambda s: deck(s, 1), a.seeds))
     rows = []
     for seed in a.seeds:
-        spec = spec_for(a.n, seed, a.rate, a.eps + 0.002, a.mu_prep, a.beta, a.remap)
         for np_ in (1, 2):
-            d = a.out / f"s{seed}_np{np_}"
-            if not (d / "run.json").exists():
-                export_run(spec, d)
-                t0 = time.perf_counter()
-                r = run_deck(d, np=np_)
-                wall = time.perf_counter() - t0
-                if r.returncode != 0:
-                    raise SystemExit(f"{d}: deck failed ({r.returncode}): {r.stdout[-500:]} {r.stderr[-500:]}")
-                (d / "wall_s.txt").write_text(f"{wall:.2f}\n")
-                collect(d)
+            d = deck(seed, np_)
             wall = float((d / "wall_s.txt").read_text())
             rows.append({"seed": seed, "ranks": np_, "wall_s": wall, **figures(d)})
             print(f"seed {seed}, {np_} rank(s): {wall:.0f} s, " + ", ".join(f"{k} {v:.4g}" for k, v in rows[-1].items()
@@ -84,12 +93,18 @@ def main(argv=None) -> int:
     diff = s2 - s1
     k = len(s1)
     L = [f"{a.n} spheres, μ_prep {a.mu_prep}, β {a.beta}, remap {a.remap}, drained at {a.rate} /s; {k} seeds; mean ± se over seeds", "",
-         "| figure | 1 rank | 2 ranks | 2 − 1 (paired) | relative |", "|---|---|---|---|---|"]
+         "The 2-rank run prepares its own packing (a chaotic process: another realisation of the same", 
+         "preparation), so the two columns are independent samples: the last column is the difference of",
+         "the means with se = √(se1² + se2²) (Welch); the paired column is kept for comparison.", "",
+         "| figure | 1 rank | 2 ranks | 2 − 1 (paired) | relative | 2 − 1 (means, Welch) |", "|---|---|---|---|---|---|"]
     for c in cols:
         m1, m2, md = s1[c].mean(), s2[c].mean(), diff[c].mean()
         se = lambda x: x.std(ddof=1) / np.sqrt(len(x)) if len(x) > 1 else float("nan")
         rel = f"{100 * md / m1:+.1f} % ± {100 * se(diff[c]) / abs(m1):.1f} %" if not c.startswith("eps_v") else ""
-        L.append(f"| {c} | {m1:.4g} ± {se(s1[c]):.2g} | {m2:.4g} ± {se(s2[c]):.2g} | {md:+.3g} ± {se(diff[c]):.2g} | {rel} |")
+        sw = float(np.hypot(se(s1[c]), se(s2[c])))
+        welch = f"{100 * md / m1:+.1f} % ± {100 * sw / abs(m1):.1f} %" if not c.startswith("eps_v") else f"{md:+.3g} ± {sw:.2g}"
+        L.append(f"| {c} | {m1:.4g} ± {se(s1[c]):.2g} | {m2:.4g} ± {se(s2[c]):.2g} | {md:+.3g} ± {se(diff[c]):.2g} | {rel} "
+                 f"| {welch} |")
     w1, w2 = df[df.ranks == 1].wall_s, df[df.ranks == 2].wall_s
     L += ["", f"wall time per deck: 1 rank {w1.mean():.1f} s, 2 ranks {w2.mean():.1f} s "
               f"(speed-up {w1.mean() / w2.mean():.2f}); load average at the end {os.getloadavg()[0]:.2f}"]

@@ -109,22 +109,69 @@ S.ctx["restart_each_stage"] = False
 S.execute(render_setup(plan, S.ctx))
 t0 = time.perf_counter()
 res = S.run_stage(plan.stages[2])
-Path(out).write_text(json.dumps({"wall_s": time.perf_counter() - t0, "steps": res.steps, "n": plan.n}))
+cb = S._kinematics.seconds if S._kinematics is not None else 0.0
+Path(out).write_text(json.dumps({"wall_s": time.perf_counter() - t0, "steps": res.steps, "n": plan.n, "callback_s": cb}))
 """
 
 
-def _deck_for(spec: RunSpec, folder: Path) -> Path:
-    """A deck that reads the packing's restart and runs only the shear stage."""
+def _deck_for(spec: RunSpec, folder: Path, profile: bool = False) -> Path:
+    """A deck that reads the packing's restart and runs only the shear stage.
+
+    ``profile``: the whole stage as one ``run`` with ``post yes``, so that LAMMPS prints its
+    timing breakdown (Pair, Neigh, Comm, Modify, Output, Other) into the log."""
     from .engine.plan import build_plan
     from .engine.render import render_deck
     plan = build_plan(spec)
     plan.stages = plan.stages[2:]
+    if profile:
+        plan.stages[0].chunk = plan.stages[0].budget
     ctx = plan.context()
     ctx["restart_file"] = "stage2_equilibrate.restart"
     ctx["restart_each_stage"] = False
-    deck = folder / "in.bench.lmp"
-    deck.write_text(render_deck(plan, ctx).replace('print "step,', '# print "step,'))
+    text = render_deck(plan, ctx).replace('print "step,', '# print "step,')
+    if profile:
+        i = text.index(" post no\n", text.index("label loop_") - 400)  # the stage's first (here: only) chunk
+        text = text[:i] + " post yes\n" + text[i + len(" post no\n"):]
+    deck = folder / ("in.profile.lmp" if profile else "in.bench.lmp")
+    deck.write_text(text)
     return deck
+
+
+def _breakdown(log: Path) -> dict:
+    """The 'MPI task timing breakdown' of the last run in a LAMMPS log: section -> % of the loop time."""
+    out, on = {}, False
+    for line in log.read_text().splitlines():
+        if line.startswith("Section |"):
+            out, on = {}, True
+            continue
+        if on:
+            parts = [p.strip() for p in line.split("|")]
+            if len(parts) == 6 and parts[0] and not parts[0].startswith("-"):
+                out[parts[0]] = float(parts[5])
+            elif not line.startswith("-") and line.strip():
+                on = False
+    return out
+
+
+def profile(workdir: Path, n: int = 1000, steps: int = 20000, rate: float = 0.08) -> dict:
+    """Hot spots of the drained shear: LAMMPS' breakdown of the deck, and the driver's Python share."""
+    from ._mpi import lmp_executable, mpi_env
+    workdir.mkdir(parents=True, exist_ok=True)
+    spec = prepare_packing(workdir, n)
+    shear, _ = _shear_spec(spec, steps, rate)
+    deck = _deck_for(shear, workdir, profile=True)
+    env = mpi_env()
+    _check(_pin([lmp_executable(), "-in", deck.name, "-log", "log.profile_deck", "-screen", "none", "-nocite"]),
+           cwd=workdir, env=env)
+    (workdir / "shear_spec.json").write_text(json.dumps(shear.to_dict()))
+    (workdir / "driver.py").write_text(_DRIVER_SCRIPT)
+    out = workdir / "driver_profile.json"
+    _check(_pin([sys.executable, str(workdir / "driver.py"), str(workdir), str(workdir / "shear_spec.json"), str(out)]),
+           env=env)
+    d = json.loads(out.read_text())
+    return {"n": n, "steps": steps, "deck_breakdown_pct": _breakdown(workdir / "log.profile_deck"),
+            "driver_wall_s": d["wall_s"], "driver_callback_s": d["callback_s"],
+            "driver_callback_pct": 100 * d["callback_s"] / d["wall_s"]}
 
 
 def _yade_job(spec: RunSpec, folder: Path, steps: int, dt: float, rate: float) -> Optional[Path]:
@@ -226,53 +273,76 @@ text = render_setup(plan, ctx)
 text = text.replace("read_restart " + ctx["restart_file"], "read_restart " + ctx["restart_file"] + f"\nreplicate {k} {k} {k}")
 L.commands_string(text)
 L.commands_list(["fix load all deform/pressure 1 x pressure 200000 100 y pressure 200000 100 z erate -0.08 couple none normalize/pressure yes max/rate 1 remap x",
-                 "fix_modify load press pv", "run 0"])
+                 "fix_modify load press pv"])
+t0 = time.perf_counter()
+L.command("run 0")  # the first neighbour-list build: O(N^2) with nsq
+setup = time.perf_counter() - t0
 n = L.get_natoms()
 t0 = time.perf_counter()
 L.command(f"run {steps} pre no")
 wall = time.perf_counter() - t0
 rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-Path(out).write_text(json.dumps({"n": n, "steps": steps, "wall_s": wall, "peak_rss_kB": rss}))
+Path(out).write_text(json.dumps({"n": n, "steps": steps, "wall_s": wall, "setup_s": setup, "peak_rss_kB": rss}))
 """
 
 
-def scaling(workdir: Path, reps=(1, 2, 5), steps=(4000, 1000, 200), ranks=(1, 2), neigh: str = "nsq") -> list[dict]:
+def scaling(workdir: Path, reps=(1, 2, 5), steps=(4000, 1000, 200), ranks=(1, 2), neigh=("nsq",)) -> list[dict]:
+    """Time per particle-step and peak memory of the 1000-sphere packing replicated k×k×k.
+
+    ``neigh``: the neighbour-list styles to time.  ``nsq`` is what runs use (it keeps the rolling
+    springs right in serial, README: traps) and costs O(N²) per rebuild; ``bin`` is O(N) and shows
+    what the contact law itself costs at large N.  Memory per particle is given both as peak RSS/N
+    and as the marginal (RSS − RSS of the smallest N)/(N − smallest N), which leaves out the fixed
+    cost of Python, LAMMPS and its libraries.
+    """
     from ._mpi import mpi_env, mpirun_executable
     workdir.mkdir(parents=True, exist_ok=True)
     spec = prepare_packing(workdir)
     (workdir / "spec.json").write_text(json.dumps(spec.to_dict()))
     (workdir / "scale.py").write_text(_SCALE_SCRIPT)
     rows = []
-    for k, nsteps in zip(reps, steps):
-        for np_ in ranks:
-            if k == 1 and np_ > 1:
-                continue
-            out = workdir / f"scale_{k}_{np_}.json"
-            cmd = [sys.executable, str(workdir / "scale.py"), str(workdir), str(workdir / "spec.json"), str(k),
-                   str(nsteps), neigh, str(out)]
-            if np_ > 1:
-                cmd = [mpirun_executable(), "-np", str(np_)] + cmd
-            _check(cmd, env=mpi_env())
-            r = json.loads(out.read_text())
-            r.update(ranks=np_, neigh=neigh, us_per_particle_step=1e6 * r["wall_s"] / (r["n"] * r["steps"]),
-                     bytes_per_particle=1024 * r["peak_rss_kB"] / r["n"])
-            rows.append(r)
+    for style in neigh:
+        base = None
+        for k, nsteps in zip(reps, steps):
+            for np_ in ranks:
+                if k == 1 and np_ > 1:
+                    continue
+                out = workdir / f"scale_{style}_{k}_{np_}.json"
+                cmd = [sys.executable, str(workdir / "scale.py"), str(workdir), str(workdir / "spec.json"), str(k),
+                       str(nsteps), style, str(out)]
+                if np_ > 1:
+                    cmd = [mpirun_executable(), "-np", str(np_)] + cmd
+                _check(cmd, env=mpi_env())
+                r = json.loads(out.read_text())
+                r.update(ranks=np_, neigh=style, us_per_particle_step=1e6 * r["wall_s"] / (r["n"] * r["steps"]),
+                         bytes_per_particle=1024 * r["peak_rss_kB"] / r["n"])
+                if np_ == 1:
+                    if base is None:
+                        base = r
+                    elif r["n"] > base["n"]:
+                        r["marginal_bytes_per_particle"] = 1024 * (r["peak_rss_kB"] - base["peak_rss_kB"]) / (r["n"] - base["n"])
+                    r["time_ratio_to_smallest"] = r["us_per_particle_step"] / base["us_per_particle_step"]
+                rows.append(r)
     return rows
 
 
-def time_to_solution(programs: list[Path], out: Path, jobs: int = 2) -> list[dict]:
+def time_to_solution(programs: list[Path], out: Path, jobs: int = 2, inertial_number: Optional[float] = None) -> list[dict]:
+    """Wall time of whole programs (``lammps-triax run --jobs``), optionally at a target inertial number."""
     rows = []
+    extra = ["--inertial-number", str(inertial_number)] if inertial_number else []
     for prog in programs:
         t0 = time.perf_counter()
         res = subprocess.run([sys.executable, "-m", "lammps_triax", "run", str(prog), "--out", str(out), "--jobs",
-                              str(jobs), "--quiet", "--force"], capture_output=True, text=True)
+                              str(jobs), "--quiet", "--force", *extra], capture_output=True, text=True)
         rows.append({"program": str(prog), "wall_s": time.perf_counter() - t0, "returncode": res.returncode,
-                     "jobs": jobs, "tail": res.stdout.strip().splitlines()[-1:] if res.stdout else []})
+                     "jobs": jobs, "inertial_number": inertial_number,
+                     "tail": res.stdout.strip().splitlines()[-1:] if res.stdout else []})
     return rows
 
 
 def run_bench(out: Path, sections=("per_step", "scaling"), steps: int = 20000, repeats: int = 3,
-              programs: Optional[list[Path]] = None, jobs: int = 2) -> dict:
+              programs: Optional[list[Path]] = None, jobs: int = 2, neigh=("nsq", "bin"),
+              inertial_number: Optional[float] = None) -> dict:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     result = {"machine": machine(), "uptime_before": _uptime(),
@@ -282,16 +352,30 @@ def run_bench(out: Path, sections=("per_step", "scaling"), steps: int = 20000, r
         if "per_step" in sections:
             result["per_step"] = per_step(work / "per_step", steps=steps, repeats=repeats)
             _print_per_step(result["per_step"])
+        if "profile" in sections:
+            result["profile"] = profile(work / "per_step", steps=steps)
+            pr = result["profile"]
+            print("profile: deck " + ", ".join(f"{k} {v:.1f} %" for k, v in pr["deck_breakdown_pct"].items()) +
+                  f"; driver: Python callback {pr['driver_callback_pct']:.1f} % of the stage's wall time")
         if "scaling" in sections:
-            result["scaling"] = scaling(work / "scaling")
+            result["scaling"] = scaling(work / "scaling", neigh=tuple(neigh))
             for r in result["scaling"]:
-                print(f"scaling: N={r['n']:>7} ranks={r['ranks']} {r['us_per_particle_step']:.3f} us/particle-step, "
-                      f"{r['bytes_per_particle']:.0f} B/particle peak RSS")
+                extra = (f", ×{r['time_ratio_to_smallest']:.2f} of the smallest N" if "time_ratio_to_smallest" in r else "") + \
+                        (f", marginal {r['marginal_bytes_per_particle']:.0f} B/particle" if "marginal_bytes_per_particle" in r else "")
+                print(f"scaling ({r['neigh']}): N={r['n']:>7} ranks={r['ranks']} {r['us_per_particle_step']:.3f} "
+                      f"us/particle-step, {r['bytes_per_particle']:.0f} B/particle peak RSS{extra}, first neighbour build "
+                      f"{r.get('setup_s', float('nan')):.2f} s")
         if "tts" in sections and programs:
-            result["time_to_solution"] = time_to_solution(programs, work / "tts", jobs=jobs)
+            result["time_to_solution"] = time_to_solution(programs, work / "tts", jobs=jobs,
+                                                          inertial_number=inertial_number)
             for r in result["time_to_solution"]:
                 print(f"time to solution: {r['program']}: {r['wall_s'] / 60:.1f} min with --jobs {r['jobs']}")
     result["uptime_after"] = _uptime()
+    # sections not run this time keep their earlier figures (each with the uptime it was taken at)
+    old = read_json(out / "bench.json") if (out / "bench.json").exists() else {}
+    taken = {**old.get("taken", {}), **{sec: {"uptime_before": result["uptime_before"], "uptime_after": result["uptime_after"]}
+                                        for sec in ("per_step", "profile", "scaling", "time_to_solution") if sec in result}}
+    result = {**old, **result, "taken": taken}
     atomic_write_json(out / "bench.json", result)
     print(f"wrote {out / 'bench.json'}")
     return result
@@ -310,9 +394,13 @@ def _print_per_step(r: dict) -> None:
 def add_cli(sub) -> None:
     b = sub.add_parser("bench", help="benchmarks (per-step cost vs YADE, scaling, time to solution); writes bench.json")
     b.add_argument("--out", type=Path, default=Path("analysis/bench"))
-    b.add_argument("--sections", nargs="*", default=["per_step", "scaling"], choices=["per_step", "scaling", "tts"])
+    b.add_argument("--sections", nargs="*", default=["per_step", "scaling"], choices=["per_step", "profile", "scaling", "tts"])
     b.add_argument("--steps", type=int, default=20000)
     b.add_argument("--repeats", type=int, default=3)
     b.add_argument("--programs", nargs="*", type=Path, default=None, help="programs for the time-to-solution section")
     b.add_argument("--jobs", type=int, default=2)
-    b.set_defaults(func=lambda a: run_bench(a.out, a.sections, a.steps, a.repeats, a.programs, a.jobs) and 0)
+    b.add_argument("--neigh", nargs="+", default=["nsq", "bin"], choices=["nsq", "bin"],
+                   help="neighbour-list styles of the scaling section")
+    b.add_argument("--inertial-number", type=float, default=None, help="time-to-solution runs at this target I")
+    b.set_defaults(func=lambda a: run_bench(a.out, a.sections, a.steps, a.repeats, a.programs, a.jobs, a.neigh,
+                                            a.inertial_number) and 0)

@@ -13,7 +13,7 @@ from .validation import SpecError
 def _run(args) -> int:
     from .engine.batch import run_program
     return run_program(args.program, args.out, force=args.force, resume=args.resume, jobs=args.jobs,
-                       only=args.only, progress=not args.quiet)
+                       only=args.only, progress=not args.quiet, inertial_number=args.inertial_number)
 
 
 def _show(args) -> int:
@@ -45,6 +45,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--jobs", type=int, default=1, help="runs in parallel (one LAMMPS process each)")
     r.add_argument("--only", nargs="*", help="run only these run names")
     r.add_argument("--quiet", action="store_true", help="no progress bars")
+    r.add_argument("--inertial-number", type=float, default=None, metavar="I",
+                   help="run every shear stage at target inertial number I instead of the program's rates "
+                        "(rate = I / (d50 sqrt(rho/p'0)); lammps_triax/rates.py says which I was checked)")
     r.set_defaults(func=_run)
 
     s = sub.add_parser("show", help="validate a program and list its runs")

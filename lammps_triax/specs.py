@@ -10,6 +10,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Literal, Optional, Union
 
+from .rates import rate_for_inertial_number
 from .validation import SpecError, build, check_range, to_dict
 
 #: the lab limits of Karlsruhe fine sand (DIN 18126), for reference only: DEM relative
@@ -170,6 +171,7 @@ class Drained:
 
     kind: Literal["drained"] = "drained"
     rate: float = 0.08               # axial strain rate (1/s), engineering: eps_a = rate·t
+    inertial_number: Optional[float] = None  # target I = ε̇ d50 √(ρ/p′0); when set, the rate follows from it (lammps_triax.rates)
     eps_a_end: float = 0.25
     cell_pressure: Optional[float] = None   # Pa; None: sample.p0
     gain: float = 100.0              # lateral servo gain (1/s): error ≈ lateral strain rate / gain
@@ -177,6 +179,7 @@ class Drained:
 
     def validate(self, prefix: str) -> None:
         check_range(f"{prefix}.rate", self.rate, 0, 10, lo_open=True, unit=" 1/s")
+        check_range(f"{prefix}.inertial_number", self.inertial_number, 0, 1e-2, lo_open=True)
         check_range(f"{prefix}.eps_a_end", self.eps_a_end, 0, 0.6, lo_open=True)
         check_range(f"{prefix}.cell_pressure", self.cell_pressure, P_MIN, P_MAX, unit=" Pa", hint=UNIT_HINTS["kPa"])
         check_range(f"{prefix}.gain", self.gain, 0, None, lo_open=True, unit=" 1/s")
@@ -203,11 +206,13 @@ class Undrained:
 
     kind: Literal["undrained"] = "undrained"
     rate: float = 0.08
+    inertial_number: Optional[float] = None  # target I = ε̇ d50 √(ρ/p′0); when set, the rate follows from it (lammps_triax.rates)
     eps_a_end: float = 0.10
     lateral: Lateral = "equal_strain"
 
     def validate(self, prefix: str) -> None:
         check_range(f"{prefix}.rate", self.rate, 0, 10, lo_open=True, unit=" 1/s")
+        check_range(f"{prefix}.inertial_number", self.inertial_number, 0, 1e-2, lo_open=True)
         check_range(f"{prefix}.eps_a_end", self.eps_a_end, 0, 0.6, lo_open=True)
 
 
@@ -237,6 +242,7 @@ class Cyclic:
     kind: Literal["cyclic"] = "cyclic"
     q_amp: float = 60e3              # Pa, deviator amplitude
     rate: float = 0.001              # |axial strain rate| (1/s), the study's value
+    inertial_number: Optional[float] = None  # target I = ε̇ d50 √(ρ/p′0); when set, the rate follows from it (lammps_triax.rates)
     max_cycles: int = 100
     ru_liq: float = 0.95             # threshold of "p_drop" and "r_u"
     eps_da_liq: float = 0.05         # threshold of "eps_da"
@@ -248,6 +254,7 @@ class Cyclic:
     def validate(self, prefix: str) -> None:
         check_range(f"{prefix}.q_amp", self.q_amp, P_MIN, P_MAX, unit=" Pa", hint=UNIT_HINTS["kPa"])
         check_range(f"{prefix}.rate", self.rate, 0, 10, lo_open=True, unit=" 1/s")
+        check_range(f"{prefix}.inertial_number", self.inertial_number, 0, 1e-2, lo_open=True)
         check_range(f"{prefix}.max_cycles", self.max_cycles, 1, 100_000)
         check_range(f"{prefix}.ru_liq", self.ru_liq, 0, 1, lo_open=True)
         check_range(f"{prefix}.eps_da_liq", self.eps_da_liq, 0, 0.5, lo_open=True)
@@ -372,6 +379,24 @@ class RunSpec:
     compare_with: Optional[str] = None      # lab test id this run is compared with (e.g. "TMD8")
     notes: str = ""
 
+    def __post_init__(self):
+        # a stage with a target inertial number gets its rate here, once, so that every consumer
+        # (plan, templates, YADE harness, discrepancy pipeline) reads one resolved `rate`
+        object.__setattr__(self, "stages", tuple(self._resolve_rate(st) for st in self.stages))
+
+    def with_inertial_number(self, I: float) -> "RunSpec":
+        """The same run with every drained, undrained and cyclic stage at target inertial number I."""
+        return dataclasses.replace(self, stages=tuple(
+            dataclasses.replace(st, inertial_number=I) if hasattr(st, "inertial_number") else st for st in self.stages))
+
+    def _resolve_rate(self, st):
+        I = getattr(st, "inertial_number", None)
+        if I is None or not I > 0:
+            return st
+        p = getattr(st, "cell_pressure", None) or self.sample.p0
+        rate = rate_for_inertial_number(I, self.grading.d50_dem, self.material.density, p)
+        return st if st.rate == rate else dataclasses.replace(st, rate=rate)
+
     def validate(self, prefix: str = "") -> None:
         if not self.name or any(c in self.name for c in "/\\ \t"):
             raise SpecError(f"{prefix or 'run'}.name: {self.name!r} must be non-empty, without spaces or slashes")
@@ -405,6 +430,9 @@ def build_stage(d: dict, key: str):
         close = difflib.get_close_matches(str(kind), list(STAGE_TYPES), n=1)
         hint = f" (did you mean '{close[0]}'?)" if close else ""
         raise SpecError(f"{key}.kind: unknown stage '{kind}'{hint}; known: {', '.join(STAGE_TYPES)}")
+    if "rate" in d and "inertial_number" in d:
+        raise SpecError(f"{key}: give 'rate' or 'inertial_number', not both (the rate follows from the inertial "
+                        "number: rate = I / (d50 sqrt(rho/p'0)))")
     return build(STAGE_TYPES[kind], d, key)
 
 

@@ -102,7 +102,11 @@ def test_mpi_two_ranks_deck_equals_python_driver(tmp_path):
     commands on the same decomposition: identical histories; run.json records 2 ranks."""
     from lammps_triax._mpi import mpi_env, mpirun_executable
     prog = tmp_path / "small.toml"
-    prog.write_text(SMALL.replace("eps_a_end = 0.05", "eps_a_end = 0.02"))
+    # what is compared is the executed commands, not the physics: a smaller, less settled sample
+    # and a short shear keep this 2-rank test quick (at 200 spheres it took over two minutes)
+    prog.write_text(SMALL.replace("n = 200", "n = 150").replace("eps_a_end = 0.05", "eps_a_end = 0.01")
+                    .replace('kind = "compress"', 'kind = "compress"\ntol = 0.05\nunbalanced = 0.05')
+                    .replace('kind = "equilibrate"', 'kind = "equilibrate"\ntol = 0.05\nunbalanced = 0.05'))
     export_program(prog, tmp_path / "deck")
     deck = tmp_path / "deck" / "small" / "small"
     assert run_deck(deck, np=2).returncode == 0
@@ -116,3 +120,36 @@ def test_mpi_two_ranks_deck_equals_python_driver(tmp_path):
     num = a.select_dtypes("number").columns
     assert a.shape == b.shape and float((a[num] - b[num]).abs().max().max()) == 0.0
     assert json.loads((py / "run.json").read_text())["mpi_ranks"] == 2
+
+
+def test_serial_preparation_split_reproduces_the_whole_deck(deck_and_python, tmp_path):
+    """`export --prepare-serial`: prep.lmp (compress, equilibrate) then shear.lmp (from the
+    preparation's restart) give the history of the one-piece deck, bit for bit, and collect reads
+    both logs as one run."""
+    from lammps_triax.engine.export import PREP_DECK, SHEAR_DECK, SHEAR_LOG
+    whole, _ = deck_and_python
+    prog = tmp_path / "small.toml"
+    prog.write_text(SMALL)
+    export_program(prog, tmp_path / "split", prepare_serial=True)
+    deck = tmp_path / "split" / "small" / "small"
+    assert "prep.lmp" in (tmp_path / "split" / "small" / "jobs.txt").read_text()
+    res = run_deck(deck, deck=PREP_DECK)
+    assert res.returncode == 0, res.stdout[-2000:]
+    assert "STAGE_DONE 3" not in (deck / "log.lammps").read_text()     # the preparation deck stops after stage 2
+    res = run_deck(deck, deck=SHEAR_DECK, log=SHEAR_LOG)
+    assert res.returncode == 0, res.stdout[-2000:]
+    a = pd.read_csv(deck / "history.csv", comment="#")
+    b = pd.read_csv(whole / "history.csv", comment="#")
+    num = a.select_dtypes("number").columns
+    assert a.shape == b.shape and float((a[num] - b[num]).abs().max().max()) == 0.0
+    (path,) = collect(deck)
+    rec = json.loads(path.read_text())
+    assert rec["status"] == "complete" and [s["index"] for s in rec["stages"]] == [1, 2, 3]
+
+
+def test_prepare_serial_needs_a_shear_stage(tmp_path):
+    from lammps_triax.engine.export import export_run
+    from lammps_triax.program import program_from_dict
+    spec = program_from_dict({"name": "p", "sample": {"n": 200}, "stages": [{"kind": "compress"}]}).runs[0]
+    with pytest.raises(ValueError, match="preparation stages followed by a shear stage"):
+        export_run(spec, tmp_path / "d", prepare_serial=True)

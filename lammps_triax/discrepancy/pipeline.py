@@ -408,10 +408,10 @@ def spec_for_test(base: RunSpec, t: PlannedTest, seed: int, rate: float, tag: st
     comp, equi = _prep_stages(base)
     shear_base = next((s for s in base.stages if s.kind == t.kind), None)
     if t.kind == "drained":
-        shear = dataclasses.replace(shear_base, rate=rate, eps_a_end=t.eps_end, cell_pressure=None) \
+        shear = dataclasses.replace(shear_base, rate=rate, inertial_number=None, eps_a_end=t.eps_end, cell_pressure=None) \
             if shear_base is not None else Drained(rate=rate, eps_a_end=t.eps_end)
     else:
-        shear = dataclasses.replace(shear_base, rate=rate, eps_a_end=t.eps_end) \
+        shear = dataclasses.replace(shear_base, rate=rate, inertial_number=None, eps_a_end=t.eps_end) \
             if shear_base is not None else Undrained(rate=rate, eps_a_end=t.eps_end)
     return dataclasses.replace(
         base, name=f"{t.id}_{tag}_s{seed}", stages=(comp, equi, shear), compare_with=t.id,

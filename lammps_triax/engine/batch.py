@@ -5,6 +5,7 @@ import concurrent.futures as cf
 import sys
 import traceback
 import warnings
+from typing import Optional
 from pathlib import Path
 
 from ..program import load_program
@@ -51,11 +52,16 @@ def _one(spec: RunSpec, folder: Path, force: bool, resume: bool, progress: bool)
 
 
 def run_program(program_path, out, force: bool = False, resume: bool = False, jobs: int = 1,
-                only=None, progress: bool = True) -> int:
-    """Run a program's runs into ``out/<program name>/<run name>``; returns 0 if all complete."""
+                only=None, progress: bool = True, inertial_number: Optional[float] = None) -> int:
+    """Run a program's runs into ``out/<program name>/<run name>``; returns 0 if all complete.
+
+    ``inertial_number``: run every shear stage at this target I instead of the program's rates
+    (``lammps_triax.rates``; run.json records it)."""
     from ..engine.plan import build_plan
     prog = load_program(program_path)
     runs = [r for r in prog.runs if not only or r.name in only]
+    if inertial_number is not None:
+        runs = [r.with_inertial_number(inertial_number) for r in runs]
     if only and len(runs) != len(set(only)):
         missing = set(only) - {r.name for r in runs}
         raise RunFolderError(f"no run named {', '.join(sorted(missing))} in {program_path}")

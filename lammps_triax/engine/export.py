@@ -37,31 +37,63 @@ from .render import render_deck
 DECK = "in.lmp"
 
 
-def export_run(spec: RunSpec, folder, plan: Optional[RunPlan] = None) -> Path:
-    """Write one run's deck folder; returns the path of ``in.lmp``."""
-    from .runner import plan_record, versions
+PREP_DECK, SHEAR_DECK, SHEAR_LOG = "prep.lmp", "shear.lmp", "log.shear.lammps"
+
+
+def preparation_stages(plan: RunPlan) -> int:
+    """How many leading stages prepare the packing (compress, equilibrate)."""
+    k = 0
+    while k < len(plan.stages) and plan.stages[k].kind in ("compress", "equilibrate"):
+        k += 1
+    return k
+
+
+def export_run(spec: RunSpec, folder, plan: Optional[RunPlan] = None, prepare_serial: bool = False) -> Path:
+    """Write one run's deck folder; returns the path of ``in.lmp``.
+
+    ``prepare_serial``: also write ``prep.lmp`` (the preparation stages, run serially) and
+    ``shear.lmp`` (the rest, from the preparation's restart, for ``mpirun``): preparing on
+    several ranks biased the packings (issue 7 note), shearing on several ranks did not."""
+    from .runner import _friction_after, plan_record, versions
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     plan = plan or build_plan(spec)
     ctx = plan.context()
     ctx["restart_each_stage"] = spec.output.restart_each_stage
+    k = preparation_stages(plan)
+    if prepare_serial:
+        if not spec.output.restart_each_stage:
+            raise ValueError(f"{spec.name}: prepare_serial needs output.restart_each_stage = true (the shear deck "
+                             "reads the preparation's restart)")
+        if k == 0 or k == len(plan.stages):
+            raise ValueError(f"{spec.name}: prepare_serial needs preparation stages followed by a shear stage")
     write_cloud_data(folder / ctx["data_file"], plan)
     atomic_write_text(folder / DECK, render_deck(plan, ctx))
+    if prepare_serial:
+        last = plan.stages[k - 1]
+        atomic_write_text(folder / PREP_DECK, render_deck(plan, ctx, plan.stages[:k]))
+        shear_ctx = {**ctx, "restart_file": f"stage{last.index}_{last.label}.restart",
+                     "friction_prep": _friction_after(plan, k)}
+        atomic_write_text(folder / SHEAR_DECK, render_deck(plan, shear_ctx, plan.stages[k:]))
     atomic_write_json(folder / "spec.json", {"name": spec.name, "spec": spec.to_dict(), "plan": plan_record(plan),
                                              "exported": _dt.datetime.now().isoformat(timespec="seconds"),
                                              "versions": versions()})
     return folder / DECK
 
 
-def export_program(program_path, out) -> list[Path]:
+def export_program(program_path, out, prepare_serial: bool = False) -> list[Path]:
     prog = load_program(program_path)
     base = Path(out) / prog.name
     decks = []
     for spec in prog.runs:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            decks.append(export_run(spec, base / spec.name))
-    lines = [f"{spec.name} cd {spec.name} && mpirun -np ${{NP:-1}} lmp -in {DECK} -log log.lammps" for spec in prog.runs]
+            decks.append(export_run(spec, base / spec.name, prepare_serial=prepare_serial))
+    if prepare_serial:
+        lines = [f"{spec.name} cd {spec.name} && lmp -in {PREP_DECK} -log log.lammps && "
+                 f"mpirun -np ${{NP:-1}} lmp -in {SHEAR_DECK} -log {SHEAR_LOG}" for spec in prog.runs]
+    else:
+        lines = [f"{spec.name} cd {spec.name} && mpirun -np ${{NP:-1}} lmp -in {DECK} -log log.lammps" for spec in prog.runs]
     atomic_write_text(base / "jobs.txt", "\n".join(lines) + "\n")
     atomic_write_text(base / "submit_slurm.sh", _SLURM.format(n=len(prog.runs)))
     os.chmod(base / "submit_slurm.sh", 0o755)
@@ -106,11 +138,17 @@ criterion. `jobs.txt` has one line per run (folder, command) for job arrays;
 turns the finished folders into run folders (run.json) that `lammps-triax plot` and the
 analysis package read.
 
-Note (LAMMPS 22 Jul 2025, measured with analysis/mpi_vs_serial.py and mpi_shear_only.py, 1000
-spheres, 4 seeds): a whole deck on 2 ranks gives q at 5 % 6.4 % ± 2.6 % above the serial decks;
-the bias enters while the packing is prepared (compress, equilibrate), while a serially prepared
-packing sheared on 2 ranks agrees with the serial shear to 0.2 % ± 0.15 %. Run these decks
-serially (job arrays over jobs.txt), or prepare serially and shear in parallel.
+Note (LAMMPS 22 Jul 2025, 1000 spheres, dense, drained at 0.5 /s, 12 seeds, analysis/mpi_vs_serial.py):
+whole decks on 2 ranks against serial decks: q at 5 % +1.0 % ± 1.7 % (the same within the seed
+scatter), but q at 1 % and 2 % +3.3 % ± 1.2 % and +3.5 % ± 1.1 %: the packings a 2-rank
+preparation makes are slightly stiffer at small strain. A serially prepared packing sheared on 2
+ranks agrees with the serial shear to 0.2 % ± 0.15 % at every strain (analysis/mpi_shear_only.py).
+For small-strain work prepare serially and shear in parallel: `lammps-triax export
+--prepare-serial` also writes prep.lmp and shear.lmp in each folder,
+
+    lmp -in prep.lmp -log log.lammps && mpirun -np 4 lmp -in shear.lmp -log log.shear.lammps
+
+(bit for bit the one-piece deck when both run serially; collect reads both logs).
 """
 
 _STAGE_DONE = re.compile(r"^STAGE_DONE (\d+) (\S+) step (\S+)((?: \S+ \S+)*)$")
@@ -125,8 +163,8 @@ def collect(folder) -> list[Path]:
     out = []
     for run in runs:
         meta = read_json(run / "spec.json")
-        log = run / "log.lammps"
-        text = log.read_text() if log.exists() else ""
+        # a split run (prep.lmp, then shear.lmp) logs in two files, in that order
+        text = "".join(p.read_text() for p in (run / "log.lammps", run / SHEAR_LOG) if p.exists())
         stages = []
         for line in text.splitlines():
             m = _STAGE_DONE.match(line.strip())
@@ -151,10 +189,11 @@ def collect(folder) -> list[Path]:
     return out
 
 
-def run_deck(folder, np: int = 1, timeout: Optional[float] = None) -> subprocess.CompletedProcess:
+def run_deck(folder, np: int = 1, timeout: Optional[float] = None, deck: str = DECK,
+             log: str = "log.lammps") -> subprocess.CompletedProcess:
     """Run an exported deck with this environment's ``lmp`` (and ``mpirun`` for np > 1)."""
     from .._mpi import lmp_executable, mpi_env, mpirun_executable
-    cmd = [lmp_executable(), "-in", DECK, "-log", "log.lammps", "-screen", "none", "-nocite"]
+    cmd = [lmp_executable(), "-in", deck, "-log", log, "-screen", "none", "-nocite"]
     if np > 1:
         cmd = [mpirun_executable(), "-np", str(np)] + cmd
     return subprocess.run(cmd, cwd=folder, env=mpi_env(), capture_output=True, text=True, timeout=timeout)
@@ -164,7 +203,10 @@ def add_cli(sub) -> None:
     e = sub.add_parser("export", help="write self-contained LAMMPS decks (one folder per run)")
     e.add_argument("program", type=Path)
     e.add_argument("--out", type=Path, required=True, help="deck folder")
-    e.set_defaults(func=lambda a: print("\n".join(str(p) for p in export_program(a.program, a.out))) or 0)
+    e.add_argument("--prepare-serial", action="store_true",
+                   help="also write prep.lmp (preparation, serial) and shear.lmp (the rest, for mpirun) per run")
+    e.set_defaults(func=lambda a: print("\n".join(str(p) for p in export_program(a.program, a.out,
+                                                                                  a.prepare_serial))) or 0)
     c = sub.add_parser("collect", help="turn a finished deck folder into run folders")
     c.add_argument("deck_dir", type=Path)
 

@@ -41,6 +41,7 @@ variables) agree to the last bit (tests/test_export.py).
 from __future__ import annotations
 
 import ctypes
+import time
 from typing import Optional
 
 import numpy as np
@@ -98,6 +99,7 @@ class AffineCallback:
         # ctypes swallows an exception raised in a callback (the run would go on as if nothing
         # happened): the first one is kept here and the driver re-raises it after the chunk
         self.error: Optional[BaseException] = None
+        self.seconds = 0.0      # time spent in the callback (the bench's hot-spot profile)
         self.prev: Optional[tuple] = None
         self.c: Optional[np.ndarray] = None
         # direct views of the box (members of LAMMPS' Domain: fixed addresses) and a cache of
@@ -140,11 +142,13 @@ class AffineCallback:
         return val
 
     def _raw(self, _caller, step, nlocal, _tag, x_ptr, f_ptr):
+        t0 = time.perf_counter()
         try:
             self._forces(step, nlocal, x_ptr, f_ptr)
         except BaseException as exc:  # noqa: BLE001 - SIGTERM's Terminated arrives here too
             if self.error is None:
                 self.error = exc
+        self.seconds += time.perf_counter() - t0
 
     def _forces(self, step, nlocal, x_ptr, f_ptr):
         n = int(nlocal)

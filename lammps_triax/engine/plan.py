@@ -25,6 +25,7 @@ from ..cloud import random_cloud
 from ..contact import (PairParams, WallParams, all_pairs, critical_time_step, extend_pairs, stiffness_factor,
                        wall_params)
 from ..psd import SizeClasses, size_classes
+from ..rates import VERIFIED_BY, VERIFIED_I, VERIFIED_KINDS, inertial_number
 from ..specs import RunSpec
 from ..validation import SpecError
 
@@ -35,11 +36,6 @@ HISTORY_COLUMNS = ("step", "time_s", "stage", "eps_a", "eps_v", "e", "p_kPa", "q
 
 #: stage-end state recorded in run.json (LAMMPS equal-style variables of setup.lmp.j2)
 STATE_VARS = ("eps_a", "eps_v", "e", "p", "q", "sxx", "syy", "szz", "Z", "Zm", "ub", "Z_inner", "e_inner")
-
-
-def inertial_number(rate: float, d50: float, density: float, p: float) -> float:
-    """I = ε̇ d50 √(ρ / p′)."""
-    return rate * d50 * math.sqrt(density / p)
 
 
 @dataclass
@@ -244,7 +240,8 @@ def _check_shear_friction(spec: RunSpec, msgs: list[str]) -> None:
             return
 
 
-def _check_rate(key: str, rate: float, p: float, spec: RunSpec, msgs: list[str]) -> None:
+def _check_rate(key: str, rate: float, p: float, spec: RunSpec, msgs: list[str]) -> float:
+    """Refuse (inertial_max) or warn about (inertial_warn) the stage's nominal I at p′; returns I."""
     I = inertial_number(rate, spec.grading.d50_dem, spec.material.density, p)
     if I > spec.numerics.inertial_max:
         raise SpecError(f"{key} = {rate} 1/s gives inertial number I = {I:.3g} at p′ = {p / 1e3:.0f} kPa, above "
@@ -252,6 +249,15 @@ def _check_rate(key: str, rate: float, p: float, spec: RunSpec, msgs: list[str])
                         f"{rate * spec.numerics.inertial_max / I:.4g} 1/s")
     if I > spec.numerics.inertial_warn:
         msgs.append(f"{key}: inertial number I = {I:.3g} > {spec.numerics.inertial_warn} (not quasi-static)")
+    return I
+
+
+def rate_record(st, I: float) -> dict:
+    """What run.json says about a shear stage's rate: where it came from, its I, and the check."""
+    return {"rate_from": "inertial_number" if getattr(st, "inertial_number", None) else "rate",
+            "inertial_number": I, "rate_verified": st.kind in VERIFIED_KINDS and I <= VERIFIED_I * (1 + 1e-9),
+            "rate_check": f"{'/'.join(VERIFIED_KINDS)} stages at I <= {VERIFIED_I:g} are within 4x-slower rates by "
+                          f"less than the seed scatter ({VERIFIED_BY})"}
 
 
 #: critical-state friction angle of the study's calibrated material: drained compression at
@@ -284,9 +290,9 @@ def _stage_plan(i: int, st, spec: RunSpec, dt: float, msgs: list[str]) -> StageP
                       friction=spec.material.friction if st.kind == "equilibrate" else None)
         return StagePlan(i, st.kind, st.kind, "stages/compress.lmp.j2", st.max_steps, chunk, st.max_rate, params)
     if st.kind in ("drained", "undrained"):
-        _check_rate(f"{key}.rate", st.rate, p0, spec, msgs)
+        I = _check_rate(f"{key}.rate", st.rate, getattr(st, "cell_pressure", None) or p0, spec, msgs)
         budget = int(round(st.eps_a_end / (st.rate * dt)))
-        params = dict(eps_a_end=st.eps_a_end)
+        params = dict(eps_a_end=st.eps_a_end, rate_record=rate_record(st, I))
         if st.kind == "drained":
             params.update(p=st.cell_pressure or p0, gain=st.gain, max_rate=st.max_rate)
         else:
@@ -315,10 +321,11 @@ def _cyclic_stage_plan(i: int, st, spec: RunSpec, dt: float, msgs: list[str]) ->
     """
     key = f"stages[{i - 1}]"
     p0 = spec.sample.p0
-    _check_rate(f"{key}.rate", st.rate, p0, spec, msgs)
+    I = _check_rate(f"{key}.rate", st.rate, p0, spec, msgs)
     leg_steps = int(math.ceil(st.leg_max_strain / (st.rate * dt)))
     params = dict(halt_every=st.halt_every, leg_steps=leg_steps, max_cycles=st.max_cycles, ru_liq=st.ru_liq,
-                  stop_on=tuple(st.stop_on), reversal_file=f"stage{i}_reversals.csv", leg_max_strain=st.leg_max_strain)
+                  stop_on=tuple(st.stop_on), reversal_file=f"stage{i}_reversals.csv", leg_max_strain=st.leg_max_strain,
+                  rate_record=rate_record(st, I))
     _check_amplitude(f"{key}.{'q_amp' if st.kind == 'cyclic' else 'tau_amp'}",
                      st.q_amp if st.kind == "cyclic" else st.tau_amp, p0, st.kind, msgs)
     if st.kind == "cyclic":

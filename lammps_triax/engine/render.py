@@ -63,7 +63,11 @@ def render_save_stage(stage: StagePlan, ctx: dict) -> str:
     return str(_module("macros.j2", ctx).save_stage(stage))
 
 
-def render_deck(plan: RunPlan, ctx: dict) -> str:
-    """The whole run as one plain LAMMPS input (for ``lmp -in``)."""
+def render_deck(plan: RunPlan, ctx: dict, stages=None) -> str:
+    """The whole run (or ``stages`` of it) as one plain LAMMPS input (for ``lmp -in``).
+
+    With ``ctx["restart_file"]`` set the deck continues from that restart, as the driver's
+    ``runner.continue_from_restart`` does (export's serial-preparation split)."""
     ctx = {**ctx, "affine_forces": "variables"}  # no Python callback in a plain deck (templates/kinematics.j2)
-    return environment().get_template("deck.lmp.j2").render(ctx=ctx, plan=plan, stages=plan.stages)
+    return environment().get_template("deck.lmp.j2").render(ctx=ctx, plan=plan,
+                                                            stages=plan.stages if stages is None else stages)

@@ -1,0 +1,76 @@
+"""Shear rate from a target inertial number: I = ε̇ d50 √(ρ/p′0) (lammps_triax.rates)."""
+import dataclasses
+import math
+
+import pytest
+
+from lammps_triax.engine.plan import build_plan
+from lammps_triax.engine.runner import plan_record
+from lammps_triax.program import program_from_dict
+from lammps_triax.rates import VERIFIED_I, VERIFIED_KINDS
+from lammps_triax.specs import Drained, Sample, Undrained
+from lammps_triax.validation import SpecError
+
+D50 = 0.14e-3 * 70          # the thesis d50 scaled by 70 (m)
+RHO = 2650.0
+
+
+def program(stage: dict, p0=200e3):
+    return program_from_dict({"name": "p", "sample": {"n": 200, "p0": p0},
+                              "stages": [{"kind": "compress"}, {"kind": "equilibrate"}, stage]}).runs[0]
+
+
+@pytest.mark.parametrize("kind", ["drained", "undrained", "cyclic"])
+def test_rate_follows_from_the_inertial_number(kind):
+    spec = program({"kind": kind, "inertial_number": 4e-4})
+    expected = 4e-4 / (D50 * math.sqrt(RHO / 200e3))      # 0.355 1/s at 200 kPa
+    assert spec.stages[2].rate == pytest.approx(expected, rel=1e-12)
+    st = build_plan(spec).stages[2]
+    assert st.rate == pytest.approx(expected, rel=1e-12)
+    rec = plan_record(build_plan(spec))["stages"][2]
+    assert rec["rate_from"] == "inertial_number" and rec["inertial_number"] == pytest.approx(4e-4, rel=1e-12)
+    assert rec["rate_verified"] is (4e-4 <= VERIFIED_I and kind in VERIFIED_KINDS)
+
+
+def test_constant_inertial_number_scales_the_rate_with_root_pressure():
+    lo = program({"kind": "drained", "inertial_number": 2e-4}, p0=100e3)
+    hi = dataclasses.replace(lo, sample=dataclasses.replace(lo.sample, p0=400e3))  # re-resolved for the new p0
+    assert hi.stages[2].rate / lo.stages[2].rate == pytest.approx(2.0, rel=1e-12)
+    cell = dataclasses.replace(lo, stages=lo.stages[:2] + (Drained(inertial_number=2e-4, cell_pressure=400e3),))
+    assert cell.stages[2].rate == pytest.approx(hi.stages[2].rate, rel=1e-12)   # the drained cell pressure counts
+
+
+def test_a_given_rate_is_recorded_with_its_inertial_number():
+    spec = program({"kind": "undrained", "rate": 0.08})
+    rec = plan_record(build_plan(spec))["stages"][2]
+    assert rec["rate_from"] == "rate" and rec["rate"] == 0.08
+    assert rec["inertial_number"] == pytest.approx(0.08 * D50 * math.sqrt(RHO / 200e3), rel=1e-12)
+
+
+def test_rate_and_inertial_number_together_are_refused():
+    with pytest.raises(SpecError, match="give 'rate' or 'inertial_number', not both"):
+        program({"kind": "drained", "rate": 0.08, "inertial_number": 1e-4})
+
+
+@pytest.mark.parametrize("bad", [-1e-4, 0.0, 0.5])
+def test_inertial_number_out_of_range_is_refused(bad):
+    with pytest.raises(SpecError, match="inertial_number"):
+        program({"kind": "drained", "inertial_number": bad})
+
+
+def test_python_built_stage_resolves_too():
+    from lammps_triax.specs import Compress, Equilibrate, RunSpec
+    spec = RunSpec(sample=Sample(n=200), stages=(Compress(), Equilibrate(), Undrained(inertial_number=1e-4)))
+    assert spec.stages[2].rate == pytest.approx(1e-4 / (D50 * math.sqrt(RHO / 200e3)), rel=1e-12)
+
+
+def test_with_inertial_number_sets_every_shear_stage():
+    """`lammps-triax run --inertial-number I`: every shear stage of a program at the same I."""
+    from lammps_triax.program import load_program
+    from pathlib import Path
+    prog = load_program(Path(__file__).resolve().parents[1] / "programs" / "thesis" / "cyclic.toml")
+    spec = prog.runs[0].with_inertial_number(5e-4)
+    (st,) = [s for s in spec.stages if s.kind == "cyclic"]
+    assert prog.runs[0].stages[2].rate == 0.001 and st.inertial_number == 5e-4
+    assert st.rate == pytest.approx(5e-4 / (D50 * math.sqrt(RHO / spec.sample.p0)), rel=1e-12)
+    assert [s.kind for s in spec.stages] == [s.kind for s in prog.runs[0].stages]
