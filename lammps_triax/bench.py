@@ -266,11 +266,18 @@ folder, spec_json, k, steps, neigh, out = sys.argv[1:7]
 k, steps = int(k), int(steps)
 spec = run_spec_from_dict(json.loads(Path(spec_json).read_text()))
 plan = build_plan(spec)
-ctx = plan.context(); ctx["restart_file"] = str(Path(folder) / "stage2_equilibrate.restart"); ctx["neigh_style"] = neigh
+# replicate refuses a restart's per-atom fixes (the contact history), so the packing goes through a
+# data file: positions, velocities and spins as compressed, contact springs rebuilt from zero
+data = str(Path(out).with_suffix(".data"))
+L0 = lammps_module().lammps(cmdargs=["-log", "none", "-screen", "none", "-nocite"])
+L0.commands_list(["atom_modify map array sort 0 0.0", "read_restart " + str(Path(folder) / "stage2_equilibrate.restart"),
+                  "write_data " + data + " nocoeff"])
+L0.close()
+ctx = plan.context(); ctx["restart_file"] = None; ctx["data_file"] = data; ctx["neigh_style"] = neigh
 L = lammps_module().lammps(cmdargs=["-log", "none", "-screen", "none", "-nocite"])
 text = render_setup(plan, ctx)
 # replicate the packing k x k x k right after reading it (IDs stay even: offsets are multiples of the max ID)
-text = text.replace("read_restart " + ctx["restart_file"], "read_restart " + ctx["restart_file"] + f"\nreplicate {k} {k} {k}")
+text = text.replace("read_data " + data, "read_data " + data + f"\nreplicate {k} {k} {k}")
 L.commands_string(text)
 L.commands_list(["fix load all deform/pressure 1 x pressure 200000 100 y pressure 200000 100 z erate -0.08 couple none normalize/pressure yes max/rate 1 remap x",
                  "fix_modify load press pv"])

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .specs import RunSpec, run_spec_from_dict
+from .specs import RunSpec, check_rate_or_inertial_number, run_spec_from_dict
 from .validation import SpecError, unknown_key_error
 
 if sys.version_info >= (3, 11):
@@ -116,6 +116,8 @@ def program_from_dict(data: dict, source: str = "") -> Program:
     specs = []
     for key, r in expanded:
         r = {k: v for k, v in r.items() if k != "stage_overrides"}
+        for j, st in enumerate(r.get("stages") or []):
+            check_rate_or_inertial_number(st, f"{key + '.' if key != 'program' else ''}stages[{j}]")
         specs.append(run_spec_from_dict(r, prefix=key if key != "program" else ""))
     names = [s.name for s in specs]
     dup = {n for n in names if names.count(n) > 1}

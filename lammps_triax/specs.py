@@ -430,10 +430,18 @@ def build_stage(d: dict, key: str):
         close = difflib.get_close_matches(str(kind), list(STAGE_TYPES), n=1)
         hint = f" (did you mean '{close[0]}'?)" if close else ""
         raise SpecError(f"{key}.kind: unknown stage '{kind}'{hint}; known: {', '.join(STAGE_TYPES)}")
-    if "rate" in d and "inertial_number" in d:
+    if d.get("inertial_number") is not None:
+        # the rate follows from I (RunSpec resolves it); a spec written by to_dict() carries that
+        # derived rate, so it is dropped here (programs giving both are refused in program.py)
+        d = {k: v for k, v in d.items() if k != "rate"}
+    return build(STAGE_TYPES[kind], d, key)
+
+
+def check_rate_or_inertial_number(stage: dict, key: str) -> None:
+    """A stage table of a program gives its shear rate one way only."""
+    if isinstance(stage, dict) and "rate" in stage and stage.get("inertial_number") is not None:
         raise SpecError(f"{key}: give 'rate' or 'inertial_number', not both (the rate follows from the inertial "
                         "number: rate = I / (d50 sqrt(rho/p'0)))")
-    return build(STAGE_TYPES[kind], d, key)
 
 
 def run_spec_from_dict(d: dict, prefix: str = "") -> RunSpec:

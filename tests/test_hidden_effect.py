@@ -51,14 +51,17 @@ DRAWS = {"interparticle_friction": ("mu", 0.50, 0.62, False),
 #: in CI: three mechanisms whose held-out gain was measured at 0.78, 0.72 and 0.68 (friction, Ec,
 #: Hertz–Mindlin); cohesion is named correctly but its gain stays near 0.2 — it changes the
 #: packings, so relative-density matching against the baseline's limits mis-matches the densities
-#: of the extended model (see the issue note) — and η alone is not detectable at 4 % strain
+#: of the extended model (see the issue note) — and neither η alone nor a contact dashpot is
+#: detectable in a quasi-static test to 4 % strain
 CI = ("interparticle_friction", "contact_stiffness", "hertz_mindlin")
 #: known limits, measured (kept visible as xfail rather than dropped)
 KNOWN = {"cohesion": "held-out gain 0.21: the extended model's packings are looser, and matching by relative "
                      "density against the baseline's limits puts the held-out medium sample at mu_prep 0.16 "
                      "instead of 0.2; needs re-matching under the extended model",
          "rolling_resistance": "eta 0.8-1.2 with beta = 0.05: the rolling spring rarely reaches its cap by 4 % "
-                               "strain, chi2 45 for 44 features: no detectable discrepancy"}
+                               "strain, chi2 45 for 44 features: no detectable discrepancy",
+         "viscous_damping": "a contact dashpot (zeta 0.58) leaves a quasi-static test (I ~ 6e-4) as it is: chi2 18.8 "
+                            "for 44 features, 'no significant discrepancy' (measured 2026-12-12)"}
 SLOW = tuple(pytest.param(m, marks=pytest.mark.xfail(reason=KNOWN[m], strict=False)) if m in KNOWN else m
              for m in DRAWS if m not in CI)
 MIN_GAIN = 0.5

@@ -74,3 +74,14 @@ def test_with_inertial_number_sets_every_shear_stage():
     assert prog.runs[0].stages[2].rate == 0.001 and st.inertial_number == 5e-4
     assert st.rate == pytest.approx(5e-4 / (D50 * math.sqrt(RHO / spec.sample.p0)), rel=1e-12)
     assert [s.kind for s in spec.stages] == [s.kind for s in prog.runs[0].stages]
+
+
+def test_spec_with_inertial_number_survives_a_dict_round_trip():
+    """run.json / spec.json hold spec.to_dict() (the derived rate and I): reading it back must give
+    the same spec (resume, collect and the bench read specs this way)."""
+    from lammps_triax.specs import run_spec_from_dict
+    spec = program({"kind": "drained", "inertial_number": 3e-4}, p0=150e3)
+    back = run_spec_from_dict(spec.to_dict())
+    assert back == spec and back.stages[2].rate == spec.stages[2].rate
+    plain = program({"kind": "undrained", "rate": 0.2})
+    assert run_spec_from_dict(plain.to_dict()) == plain
