@@ -49,6 +49,7 @@ def spec_for(kind: str, n: int, seed: int, I: float, eps: float, mu_prep: float,
 def cyclic_figures(folder: Path, max_cycles: int) -> dict:
     rec = json.loads((folder / "run.json").read_text())
     c = rec["summary"]["cyclic"]
+    c = c[0] if isinstance(c, list) else c        # one summary per cyclic stage
     hit = c["N_liq"].get("p_drop")
     p_rev = c.get("p_at_reversals_kPa", [])
     return {"N_liq@p_drop": float(hit["cycle"]) if isinstance(hit, dict) else float(max_cycles + 1),
