@@ -79,7 +79,7 @@ def table(rows: pd.DataFrame, kind: str, fast: float, slow: float) -> tuple[list
         diff = a[f] - b[f]
         sd = float(b[f].std(ddof=1))
         se = float(diff.std(ddof=1) / math.sqrt(len(diff))) if len(diff) > 1 else float("nan")
-        ok = bool(abs(diff.mean()) < sd)
+        ok = bool(abs(diff.mean()) <= sd)   # equal values (e.g. all liquefied before the 5th cycle) agree
         unit = " %" if f.startswith("eps_v") else ("" if f.startswith("N_liq") else " kPa")
         out.append({"kind": kind, "figure": f, "fast": float(a[f].mean()), "slow": float(b[f].mean()),
                     "diff": float(diff.mean()), "diff_se": se, "scatter": sd, "ok": ok})
