@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 
 from lammps_triax.engine.export import collect, export_run, run_deck
-from lammps_triax.history import read_history
+from lammps_triax.history import read_history, shear_figures
 from lammps_triax.specs import Compress, Drained, Equilibrate, Material, Numerics, Output, RunSpec, Sample
 
 STRAINS = (0.01, 0.02, 0.05)
@@ -37,15 +37,7 @@ def spec_for(n: int, seed: int, rate: float, eps: float, mu_prep: float, beta: f
 
 
 def figures(folder: Path) -> dict:
-    h = read_history(folder)
-    sh = h[h.stage == "drained"]
-    ea = sh.eps_a - sh.eps_a.iloc[0]
-    out = {}
-    for e in STRAINS:
-        for col, name in (("q_kPa", "q"), ("p_kPa", "p"), ("eps_v", "eps_v")):
-            y = sh[col] - (sh[col].iloc[0] if col == "eps_v" else 0.0)
-            out[f"{name}@{100 * e:g}"] = float(np.interp(e, ea, y, right=np.nan)) * (100 if col == "eps_v" else 1)
-    return out
+    return shear_figures(read_history(folder), "drained", STRAINS)
 
 
 def main(argv=None) -> int:

@@ -22,17 +22,16 @@ import json
 import math
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
+from lammps_triax.history import SHEAR_FIGURES, shear_figures
 from lammps_triax.rates import rate_for_inertial_number
 from lammps_triax.specs import (Compress, Cyclic, Drained, Equilibrate, Grading, Material, Numerics, Output, RunSpec,
                                 Sample, Undrained)
 from lammps_triax.sweep import run_specs
 
 STRAINS = (0.01, 0.02, 0.05, 0.10)
-COLUMNS = {"drained": (("q", "q_kPa"), ("p", "p_kPa"), ("eps_v", "eps_v")),
-           "undrained": (("q", "q_kPa"), ("p", "p_kPa"))}
+COLUMNS = {"drained": SHEAR_FIGURES, "undrained": SHEAR_FIGURES[:2]}   # constant volume: no eps_v
 
 
 def spec_for(kind: str, n: int, seed: int, I: float, eps: float, mu_prep: float, q_amp: float = 40e3,
@@ -54,17 +53,6 @@ def cyclic_figures(folder: Path, max_cycles: int) -> dict:
     p_rev = c.get("p_at_reversals_kPa", [])
     return {"N_liq@p_drop": float(hit["cycle"]) if isinstance(hit, dict) else float(max_cycles + 1),
             "p@5cycles": float(p_rev[9]) if len(p_rev) >= 10 else 0.0}
-
-
-def figures(h: pd.DataFrame, kind: str, strains) -> dict:
-    sh = h[h.stage == kind]
-    ea = (sh.eps_a - sh.eps_a.iloc[0]).to_numpy()
-    out = {}
-    for e in strains:
-        for name, col in COLUMNS[kind]:
-            y = sh[col] - (sh[col].iloc[0] if col == "eps_v" else 0.0)
-            out[f"{name}@{100 * e:g}"] = float(np.interp(e, ea, y, right=np.nan)) * (100 if col == "eps_v" else 1)
-    return out
 
 
 def table(rows: pd.DataFrame, kind: str, fast: float, slow: float) -> tuple[list[dict], str]:
@@ -121,7 +109,7 @@ def main(argv=None) -> int:
         recs.append({"kind": st.kind, "seed": r.spec.sample.seed, "I": st.inertial_number, "rate": st.rate,
                      "wall_s": json.loads((r.folder / "run.json").read_text()).get("wall_s"),
                      **(cyclic_figures(r.folder, a.max_cycles) if st.kind == "cyclic"
-                        else figures(r.history, st.kind, strains))})
+                        else shear_figures(r.history, st.kind, strains, COLUMNS[st.kind]))})
     rows = pd.DataFrame(recs)
     name = "rate_convergence" + ("_cyclic" if a.kinds == ["cyclic"] else "")
     rows.to_csv(a.out / f"{name}.csv", index=False)

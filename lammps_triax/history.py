@@ -2,7 +2,9 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Sequence
 
+import numpy as np
 import pandas as pd
 
 
@@ -13,3 +15,24 @@ def read_history(path) -> pd.DataFrame:
         path = path / "history.csv"
     df = pd.read_csv(path, comment="#")
     return df.reset_index(drop=True)
+
+
+#: (figure name, history column) of shear_figures: q and p′ in kPa, eps_v in %
+SHEAR_FIGURES = (("q", "q_kPa"), ("p", "p_kPa"), ("eps_v", "eps_v"))
+
+
+def shear_figures(history: pd.DataFrame, stage: str, strains: Sequence[float],
+                  columns: Sequence[tuple[str, str]] = SHEAR_FIGURES) -> dict[str, float]:
+    """``{"q@5": ...}``: a shear stage's values at axial strains counted from the stage start.
+
+    Linear interpolation between history rows; eps_v is also counted from the stage start and
+    given in %; NaN beyond the stage's last row (a run that stopped early).
+    """
+    sh = history[history.stage == stage]
+    ea = (sh.eps_a - sh.eps_a.iloc[0]).to_numpy()
+    out = {}
+    for e in strains:
+        for name, col in columns:
+            y = (sh[col] - (sh[col].iloc[0] if col == "eps_v" else 0.0)).to_numpy()
+            out[f"{name}@{100 * e:g}"] = float(np.interp(e, ea, y, right=np.nan)) * (100 if col == "eps_v" else 1)
+    return out
