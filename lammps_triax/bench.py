@@ -333,23 +333,36 @@ def scaling(workdir: Path, reps=(1, 2, 5), steps=(4000, 1000, 200), ranks=(1, 2)
     return rows
 
 
-def time_to_solution(programs: list[Path], out: Path, jobs: int = 2, inertial_number: Optional[float] = None) -> list[dict]:
-    """Wall time of whole programs (``lammps-triax run --jobs``), optionally at a target inertial number."""
-    rows = []
+def time_to_solution(programs: list[Path], out: Path, jobs: int = 2, inertial_number: Optional[float] = None,
+                     fast: bool = False) -> dict:
+    """Wall time of the programs run as one command (``lammps-triax run PROGRAMS... --jobs``, all
+    runs and density calibrations in one pool), optionally at a target inertial number; with the
+    worker time each program's runs and the calibrations took (from run.json), to show where it goes."""
     extra = ["--inertial-number", str(inertial_number)] if inertial_number else []
-    for prog in programs:
-        t0 = time.perf_counter()
-        res = subprocess.run([sys.executable, "-m", "lammps_triax", "run", str(prog), "--out", str(out), "--jobs",
-                              str(jobs), "--quiet", "--force", *extra], capture_output=True, text=True)
-        rows.append({"program": str(prog), "wall_s": time.perf_counter() - t0, "returncode": res.returncode,
-                     "jobs": jobs, "inertial_number": inertial_number,
-                     "tail": res.stdout.strip().splitlines()[-1:] if res.stdout else []})
-    return rows
+    extra += ["--fast"] if fast else []
+    cmd = [sys.executable, "-m", "lammps_triax", "run", *map(str, programs), "--out", str(out), "--jobs", str(jobs),
+           "--quiet", "--force", *extra]
+    t0 = time.perf_counter()
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    per = {}
+    found = [(rj.parent.parent.name, rj) for rj in sorted(Path(out).glob("*/*/run.json"))]
+    found += [("calibration compressions", rj) for rj in sorted(Path(out).glob("_preparation/runs/*/*/run.json"))]
+    for group, rj in found:
+        rec = read_json(rj)
+        g = per.setdefault(group, {"runs": 0, "complete": 0, "run_wall_s": 0.0})
+        g["runs"] += 1
+        g["complete"] += rec.get("status") == "complete"
+        g["run_wall_s"] += float(rec.get("wall_s") or 0.0)
+    return {"programs": [str(p) for p in programs], "command": " ".join(["lammps-triax", *cmd[3:]]), "wall_s": wall,
+            "returncode": res.returncode, "jobs": jobs, "inertial_number": inertial_number, "fast": fast,
+            "per_program_worker_s": per, "tail": res.stdout.strip().splitlines()[-3:] if res.stdout else [],
+            "stderr_tail": res.stderr.strip().splitlines()[-3:] if res.returncode else []}
 
 
 def run_bench(out: Path, sections=("per_step", "scaling"), steps: int = 20000, repeats: int = 3,
               programs: Optional[list[Path]] = None, jobs: int = 2, neigh=("nsq", "bin"),
-              inertial_number: Optional[float] = None) -> dict:
+              inertial_number: Optional[float] = None, fast: bool = False) -> dict:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     result = {"machine": machine(), "uptime_before": _uptime(),
@@ -374,9 +387,14 @@ def run_bench(out: Path, sections=("per_step", "scaling"), steps: int = 20000, r
                       f"{r.get('setup_s', float('nan')):.2f} s")
         if "tts" in sections and programs:
             result["time_to_solution"] = time_to_solution(programs, work / "tts", jobs=jobs,
-                                                          inertial_number=inertial_number)
-            for r in result["time_to_solution"]:
-                print(f"time to solution: {r['program']}: {r['wall_s'] / 60:.1f} min with --jobs {r['jobs']}")
+                                                          inertial_number=inertial_number, fast=fast)
+            r = result["time_to_solution"]
+            for g, v in r["per_program_worker_s"].items():
+                print(f"time to solution: {g}: {v['complete']} of {v['runs']} runs complete, {v['run_wall_s'] / 60:.1f} "
+                      "worker-min")
+            from .engine.batch import program_paths
+            print(f"time to solution: {len(program_paths(programs))} programs in one command, {r['wall_s'] / 60:.1f} min wall with "
+                  f"--jobs {r['jobs']} (exit {r['returncode']})")
     result["uptime_after"] = _uptime()
     # sections not run this time keep their earlier figures (each with the uptime it was taken at)
     old = read_json(out / "bench.json") if (out / "bench.json").exists() else {}
@@ -404,10 +422,12 @@ def add_cli(sub) -> None:
     b.add_argument("--sections", nargs="*", default=["per_step", "scaling"], choices=["per_step", "profile", "scaling", "tts"])
     b.add_argument("--steps", type=int, default=20000)
     b.add_argument("--repeats", type=int, default=3)
-    b.add_argument("--programs", nargs="*", type=Path, default=None, help="programs for the time-to-solution section")
+    b.add_argument("--programs", nargs="*", type=Path, default=None,
+                   help="programs (files or folders) for the time-to-solution section, run as one command")
     b.add_argument("--jobs", type=int, default=2)
     b.add_argument("--neigh", nargs="+", default=["nsq", "bin"], choices=["nsq", "bin"],
                    help="neighbour-list styles of the scaling section")
     b.add_argument("--inertial-number", type=float, default=None, help="time-to-solution runs at this target I")
+    b.add_argument("--fast", action="store_true", help="time-to-solution runs with 'run --fast' (the checked I)")
     b.set_defaults(func=lambda a: run_bench(a.out, a.sections, a.steps, a.repeats, a.programs, a.jobs, a.neigh,
-                                            a.inertial_number) and 0)
+                                            a.inertial_number, a.fast) and 0)

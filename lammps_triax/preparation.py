@@ -11,7 +11,8 @@ Relative density against these limits (§3.2.6, invariants.relative_density):
     RD = (e_max − e0)/(e_max − e_min),   e0 the void ratio after the first (compress) stage at p′0
 
 Target density (:func:`calibrate`): e0 at p′0 grows with μ_prep, so a target RD (or e0) is met
-by a bracketing secant (Illinois) search for μ_prep in [0, μ_max] on e0(μ_prep) − e_target,
+by a bracketing secant (Illinois) search for μ_prep in [0, μ_max] on e0(μ_prep) − e_target
+(secant steps in a coordinate in which e0 is nearly linear, :data:`MU_SCALE`),
 each evaluation the run's own first stage on the same cloud and seed, until |RD − RD_target|
 ≤ tol_rd (0.02).  The run then repeats that compression exactly (serial runs are
 deterministic), so it reaches the RD found here.  A target outside [e0(μ_max), e0(0)] fails
@@ -30,8 +31,10 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 import os
 import warnings
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional
@@ -123,20 +126,32 @@ def cache_key(spec: RunSpec) -> tuple[str, dict]:
 
 
 class Store:
-    """The compressions of one cache key: series of compress stages, each (μ, pressures, rows)."""
+    """The compressions of one cache key: series of compress stages, each (μ, pressures, rows).
+
+    Several processes may share a store (``lammps-triax run --jobs``): every change is made under
+    an exclusive lock on ``prep-<key>.lock`` by re-reading the file, applying the change and writing
+    it back, so no process overwrites what another added; :meth:`find` re-reads the file first.
+    """
 
     def __init__(self, spec: RunSpec, cache_dir=None):
         self.dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
         self.key, self.key_dict = cache_key(spec)
         self.path = self.dir / f"prep-{self.key}.json"
-        self.data = read_json(self.path) if self.path.exists() else {"key": self.key_dict, "series": [],
-                                                                        "calibrations": []}
+        self.data = self._read()
 
-    def save(self) -> None:
-        atomic_write_json(self.path, self.data)
+    def _read(self) -> dict:
+        return read_json(self.path) if self.path.exists() else {"key": self.key_dict, "series": [], "calibrations": []}
+
+    def _update(self, change: Callable[[dict], None]) -> None:
+        self.dir.mkdir(parents=True, exist_ok=True)
+        with file_lock(self.dir / f"prep-{self.key}.lock"):
+            self.data = self._read()
+            change(self.data)
+            atomic_write_json(self.path, self.data)
 
     def find(self, mu: float, pressures) -> Optional[list]:
         """Rows of a stored series with this μ that starts with these pressures (a prefix is enough)."""
+        self.data = self._read()
         pressures = [float(p) for p in pressures]
         for s in self.data["series"]:
             if s["mu"] == mu and [float(p) for p in s["pressures"][:len(pressures)]] == pressures:
@@ -144,12 +159,27 @@ class Store:
         return None
 
     def add(self, mu: float, pressures, rows: list) -> None:
-        self.data["series"].append({"mu": mu, "pressures": [float(p) for p in pressures], "rows": rows})
-        self.save()
+        entry = {"mu": mu, "pressures": [float(p) for p in pressures], "rows": rows}
+        self._update(lambda d: d["series"].append(entry))
+
+    def add_calibration(self, entry: dict) -> None:
+        self._update(lambda d: d["calibrations"].append(entry))
 
     def run_dir(self, mu: float, pressures) -> Path:
         tag = "_".join(f"{p / 1e3:g}" for p in pressures)
         return self.dir / "runs" / self.key / f"mu{mu:.6g}_p{tag}kPa"
+
+
+@contextmanager
+def file_lock(path: Path):
+    """An exclusive advisory lock (fcntl) held for the block; waits for another holder."""
+    import fcntl
+    with open(path, "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
 
 
 # -- compressions ----------------------------------------------------------------------------
@@ -174,13 +204,19 @@ def compress_series(spec: RunSpec, mu: float, pressures, store: Store, say: Call
     from .engine.runner import run_spec
     cs = compression_spec(spec, mu, pressures)
     folder = store.run_dir(mu, pressures)
-    say(f"  compressing {spec.sample.n} spheres ({spec.sample.boundary}) with mu_prep = {mu:.4g} to "
-        + ", ".join(f"{p / 1e3:g}" for p in pressures) + " kPa")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        rec = run_spec(cs, folder, force=True, progress=False)
-    rows = [{k: float(s[k]) for k in ROW_KEYS} | {"steps": int(s["steps"])} for s in rec["stages"]]
-    store.add(mu, pressures, rows)
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    # one process compresses, another that needs the same series waits and then reads it
+    with file_lock(folder.parent / f"{folder.name}.lock"):
+        rows = store.find(mu, pressures)
+        if rows is not None:
+            return rows
+        say(f"  compressing {spec.sample.n} spheres ({spec.sample.boundary}) with mu_prep = {mu:.4g} to "
+            + ", ".join(f"{p / 1e3:g}" for p in pressures) + " kPa")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            rec = run_spec(cs, folder, force=True, progress=False)
+        rows = [{k: float(s[k]) for k in ROW_KEYS} | {"steps": int(s["steps"])} for s in rec["stages"]]
+        store.add(mu, pressures, rows)
     return rows
 
 
@@ -207,10 +243,30 @@ def limits(spec: RunSpec, settings: LimitSettings = LimitSettings(), cache_dir=N
 
 # -- target density ------------------------------------------------------------------------------
 
+#: μ scale of the search coordinate t(μ) = (1 − exp(−μ/μc)) / (1 − exp(−μ_max/μc)): e0 rises
+#: steeply at small μ_prep and flattens towards μ_max, and is nearly linear in t (the study's
+#: periodic μ_prep table, RD 0.94/0.85/0.68/0.62/0.55/0.47/0.32 at μ 0/0.035/0.08/0.105/0.15/0.2/0.3,
+#: lies within 0.05 of a straight line in t), so the secant steps in t, not in μ
+MU_SCALE = 0.3
+
+
+def _t(mu: float, mu_max: float) -> float:
+    return (1 - math.exp(-mu / MU_SCALE)) / (1 - math.exp(-mu_max / MU_SCALE))
+
+
+def _mu_of_t(t: float, mu_max: float) -> float:
+    t = min(max(t, 0.0), 1.0)
+    return -MU_SCALE * math.log(1 - t * (1 - math.exp(-mu_max / MU_SCALE)))
+
+
 def calibrate(spec: RunSpec, target_rd: Optional[float] = None, target_e0: Optional[float] = None,
               mu_max: float = 0.51, tol_rd: float = 0.02, max_iter: int = 12, cache_dir=None,
-              settings: LimitSettings = LimitSettings(), say: Callable = lambda s: None) -> Calibration:
-    """μ_prep in [0, mu_max] whose compression to p′0 gives the target RD (or e0) within ±tol_rd."""
+              settings: LimitSettings = LimitSettings(), say: Callable = lambda s: None,
+              check_only: bool = False) -> Optional[Calibration]:
+    """μ_prep in [0, mu_max] whose compression to p′0 gives the target RD (or e0) within ±tol_rd.
+
+    ``check_only``: stop after the reachability check (limits and the two ends of the μ range,
+    :func:`shared_compressions`) and return None; raises PreparationError like the search."""
     if (target_rd is None) == (target_e0 is None):
         raise SpecError("calibrate: give target_rd or target_e0")
     store = Store(spec, cache_dir)
@@ -239,13 +295,16 @@ def calibrate(spec: RunSpec, target_rd: Optional[float] = None, target_e0: Optio
             f"{what} at {p0 / 1e3:g} kPa is outside what mu_prep in [0, {mu_max:g}] reaches for this sample: "
             f"e0 from {e_lo:.4f} (mu_prep 0, RD {lim.rd(e_lo):.3f}) to {e_hi:.4f} (mu_prep {mu_max:g}, RD "
             f"{lim.rd(e_hi):.3f}); DEM limits at {lim.p / 1e3:g} kPa: e_min {lim.e_min:.4f}, e_max {lim.e_max:.4f}")
+    if check_only:
+        return None
     best = min(f, key=lambda m: abs(f[m]))
     a, fa, b, fb = lo, f[lo], hi, f[hi]
     side = 0   # which end the last step replaced (Illinois: halve the other's value if it repeats)
     for _ in range(max_iter):
         if abs(f[best]) <= tol_e or fa * fb > 0:
             break
-        c = ev((a * fb - b * fa) / (fb - fa))
+        ta, tb = _t(a, mu_max), _t(b, mu_max)
+        c = ev(_mu_of_t((ta * fb - tb * fa) / (fb - fa), mu_max))
         if c in (a, b):   # the rounded secant point is an end: bisect instead
             c = ev(0.5 * (a + b))
             if c in (a, b):
@@ -268,11 +327,21 @@ def calibrate(spec: RunSpec, target_rd: Optional[float] = None, target_e0: Optio
                                f"mu_prep {best:.4g} gives e0 {e0:.4f} (RD {rd:.3f}). Points (mu, e0): "
                                + ", ".join(f"({m:.4g}, {v + e_t:.4f})" for m, v in sorted(f.items())))
     cal = Calibration(best, e0, rd, e_t, target_rd, p0, lim, [(m, v + e_t) for m, v in f.items()])
-    store.data["calibrations"].append({"target_rd": target_rd, "target_e0": target_e0, "p0": p0, "mu_max": mu_max,
-                                       "tol_rd": tol_rd, "mu_prep": best, "e0": e0, "rd": rd,
-                                       "e_min": lim.e_min, "e_max": lim.e_max})
-    store.save()
+    store.add_calibration({"target_rd": target_rd, "target_e0": target_e0, "p0": p0, "mu_max": mu_max,
+                           "tol_rd": tol_rd, "mu_prep": best, "e0": e0, "rd": rd,
+                           "e_min": lim.e_min, "e_max": lim.e_max})
     return cal
+
+
+def shared_compressions(spec: RunSpec, mu_max: float = 0.51,
+                        settings: LimitSettings = LimitSettings()) -> list[tuple[float, list]]:
+    """(μ, pressures) that every density calibration of this run's cloud needs, whatever its
+    target: the two limit states at settings.p and the two ends of the μ range at p′0 (the order
+    :func:`calibrate` asks for them; they can be computed in parallel beforehand)."""
+    p0 = spec.stages[0].p or spec.sample.p0
+    need = [(float(settings.mu_dense), [float(settings.p)]), (float(settings.mu_loose), [float(settings.p)]),
+            (0.0, [float(p0)]), (round(float(mu_max), 4), [float(p0)])]
+    return [x for i, x in enumerate(need) if x not in need[:i]]
 
 
 def resolve_targets(spec: RunSpec, cache_dir=None, say: Callable = lambda s: None, **kw) -> RunSpec:

@@ -6,9 +6,9 @@ rate directly (``rate``) or as a target inertial number (``inertial_number``), f
 ε̇ = I / (d50 √(ρ/p′0)) at the stage's confining pressure.
 
 Verified target: at ``VERIFIED_I`` the drained and undrained curves (q, p′, eps_v at 1, 2, 5,
-10 %) differ from those at a 4× slower rate by less than the seed-to-seed scatter
-(analysis/rate_convergence.py, table in ``VERIFIED_BY``); run.json records the rate, I and
-whether I is within the verified range.
+10 %) and the cyclic test's N_liq and p′ after 5 cycles differ from those at a 4× slower rate
+by less than the seed-to-seed scatter (analysis/rate_convergence.py, tables in ``VERIFIED_BY``);
+run.json records the rate, I and whether I is within the verified range.
 """
 from __future__ import annotations
 
@@ -16,8 +16,13 @@ import math
 
 #: the largest inertial number checked against a 4× slower rate, and the stage kinds checked
 VERIFIED_I = 5e-4
-VERIFIED_KINDS = ("drained", "undrained")
-VERIFIED_BY = "analysis/results/rate_convergence/rate_convergence.md"
+VERIFIED_KINDS = ("drained", "undrained", "cyclic")
+_RC = "analysis/results/rate_convergence/"
+#: the study behind each checked kind; cyclic: μ_prep 0.3 at q_amp 25 kPa (p′ falls to 116-188 kPa
+#: by cycle 5, N_liq 6/11/11 at both rates) and at 40 kPa (all liquefy in 1-4 cycles, N_liq
+#: within 0.33); μ_prep 0.2 and 0.105 at 40 kPa barely degrade (p′ after 5 cycles 197/200 kPa)
+VERIFIED_BY = {"drained": _RC + "rate_convergence.md", "undrained": _RC + "rate_convergence.md",
+               "cyclic": _RC + "rate_convergence_cyclic_mu0.3_q25.md, " + _RC + "rate_convergence_cyclic.md"}
 
 
 def inertial_number(rate: float, d50: float, density: float, p: float) -> float:

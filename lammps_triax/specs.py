@@ -389,6 +389,21 @@ class RunSpec:
         return dataclasses.replace(self, stages=tuple(
             dataclasses.replace(st, inertial_number=I) if hasattr(st, "inertial_number") else st for st in self.stages))
 
+    def with_verified_rates(self) -> "RunSpec":
+        """Every shear stage of a checked kind (rates.VERIFIED_KINDS) at the checked inertial
+        number rates.VERIFIED_I, where that is faster than its own rate (a faster rate a stage
+        already has is kept, and so is every stage of a kind not checked)."""
+        from .rates import VERIFIED_I, VERIFIED_KINDS, inertial_number
+
+        def fast(st):
+            if st.kind not in VERIFIED_KINDS or not hasattr(st, "inertial_number"):
+                return st
+            p = getattr(st, "cell_pressure", None) or self.sample.p0
+            if inertial_number(st.rate, self.grading.d50_dem, self.material.density, p) >= VERIFIED_I:
+                return st
+            return dataclasses.replace(st, inertial_number=VERIFIED_I)
+        return dataclasses.replace(self, stages=tuple(fast(st) for st in self.stages))
+
     def _resolve_rate(self, st):
         I = getattr(st, "inertial_number", None)
         if I is None or not I > 0:

@@ -105,6 +105,23 @@ def test_search_finds_mu_prep_within_tolerance(monkeypatch, tmp_path, rd):
     assert len(set(calls)) <= 8
 
 
+# the study's periodic μ_prep → RD table (Table 3.11 and the drained set): an independent e0(μ) shape
+STUDY_MU = (0.0, 0.035, 0.08, 0.105, 0.15, 0.2, 0.3, 0.51)
+STUDY_RD = (0.94, 0.85, 0.68, 0.62, 0.55, 0.47, 0.32, 0.05)
+
+
+@pytest.mark.parametrize("rd", [0.32, 0.47, 0.55, 0.62, 0.68, 0.85])
+def test_search_on_the_study_shape_needs_at_most_two_compressions_past_the_ends(monkeypatch, tmp_path, rd):
+    """Secant steps in t(μ) (preparation.MU_SCALE): on the study's e0(μ) shape every target is met
+    within ±0.02 RD with the two ends plus at most two compressions (steps in μ needed three on
+    average, up to four, on the same curve)."""
+    e = lambda mu: float(np.interp(mu, STUDY_MU, 0.87 - np.array(STUDY_RD) * 0.32))
+    calls = _fake(monkeypatch, e)
+    cal = prep.calibrate(RunSpec(), target_rd=rd, cache_dir=tmp_path)
+    assert abs(cal.rd - rd) <= 0.02
+    assert len(set(calls)) <= 4
+
+
 def test_unreachable_target_fails_with_the_range(monkeypatch, tmp_path):
     _fake(monkeypatch, lambda mu: 0.60 + 0.4 * mu)
     with pytest.raises(prep.PreparationError, match=r"outside what mu_prep in \[0, 0.51\] reaches.*RD"):
@@ -184,11 +201,19 @@ def rd_program(tmp_path, cache, name: str, rd: float):
 
 
 def test_target_rd_run_reaches_its_rd(limits_both, cache, tmp_path):
-    """A program with target_rd: the calibration picks μ_prep, the run's e0 gives that RD ±0.02."""
+    """A program with target_rd: the calibration picks μ_prep, the run's e0 gives that RD ±0.02.
+
+    Run as ``lammps-triax run FOLDER --jobs 2`` beside a second program without a target: the
+    calibration runs in the shared worker pool (the μ-range ends first, then the search), and its
+    μ_prep is the one the serial search finds from the same cache (checked at the end)."""
     from lammps_triax.engine.batch import run_program
     lim = limits_both["periodic"]
     prog, out = rd_program(tmp_path, cache, "rd", 0.5)
-    assert run_program(prog, out, progress=False) == 0
+    (tmp_path / "plain.toml").write_text(prog.read_text().replace('name = "rd"', 'name = "plain"')
+                                         .replace("target_rd = 0.5", "mu_prep = 0.2"))
+    assert run_program(tmp_path, out, progress=False, jobs=2) == 0
+    plain = json.loads((out / "plain" / "plain" / "run.json").read_text())
+    assert plain["status"] == "complete" and plain["spec"]["sample"]["mu_prep"] == 0.2
     rec = json.loads((out / "rd" / "rd" / "run.json").read_text())
     e0 = rec["stages"][0]["e"]
     assert abs(lim.rd(e0) - 0.5) <= 0.02
@@ -201,10 +226,15 @@ def test_target_rd_run_reaches_its_rd(limits_both, cache, tmp_path):
     assert cal.mu_prep == mu and len(prep.Store(spec_for("periodic"), out / "_preparation").data["series"]) == n_series
 
 
-def test_unreachable_target_fails_clearly(limits_both, cache, tmp_path, capsys):
+@pytest.mark.parametrize("jobs", ["1", "2"])
+def test_unreachable_target_fails_clearly(limits_both, cache, tmp_path, capsys, jobs):
     from lammps_triax.cli import main
     prog, out = rd_program(tmp_path, cache, "bad", 1.4)
-    assert main(["run", str(prog), "--out", str(out), "--quiet"]) == 2
+    # beside a program without a target (two runs: with --jobs 2 the worker pool), nothing runs either
+    (tmp_path / "plain.toml").write_text(prog.read_text().replace('name = "bad"', 'name = "plain"')
+                                         .replace("target_rd = 1.4", "mu_prep = 0.2"))
+    assert main(["run", str(tmp_path), "--out", str(out), "--quiet", "--jobs", jobs]) == 2
+    assert not (out / "plain").exists()
     err = capsys.readouterr().err
     assert "target RD 1.4" in err and "outside what mu_prep in [0, 0.51] reaches" in err
     assert not (out / "bad" / "bad").exists()   # nothing ran

@@ -85,3 +85,18 @@ def test_spec_with_inertial_number_survives_a_dict_round_trip():
     assert back == spec and back.stages[2].rate == spec.stages[2].rate
     plain = program({"kind": "undrained", "rate": 0.2})
     assert run_spec_from_dict(plain.to_dict()) == plain
+
+
+@pytest.mark.parametrize("kind, rate", [("drained", 0.08), ("undrained", 0.08), ("cyclic", 0.001),
+                                        ("drained", 2.0), ("cyclic", 2.0)])
+def test_fast_runs_checked_kinds_at_the_checked_number_and_never_slows_a_stage(kind, rate):
+    """``run --fast``: a stage of a checked kind below VERIFIED_I goes to VERIFIED_I; a faster stage,
+    or a kind not checked, keeps its rate."""
+    spec = program({"kind": kind, "rate": rate})
+    fast = spec.with_verified_rates()
+    own_I = rate * D50 * math.sqrt(RHO / 200e3)
+    expected = VERIFIED_I / (D50 * math.sqrt(RHO / 200e3)) if kind in VERIFIED_KINDS and own_I < VERIFIED_I else rate
+    assert fast.stages[2].rate == pytest.approx(expected, rel=1e-12)
+    assert fast.stages[:2] == spec.stages[:2]
+    rec = plan_record(build_plan(fast))["stages"][2]
+    assert rec["rate_from"] == ("inertial_number" if expected != rate else "rate")

@@ -51,52 +51,142 @@ def _one(spec: RunSpec, folder: Path, force: bool, resume: bool, progress: bool)
         return spec.name, "failed", f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}"
 
 
+def program_paths(paths) -> list[Path]:
+    """Program files from files and folders (a folder: its ``*.toml``, sorted)."""
+    out = []
+    for p in map(Path, [paths] if isinstance(paths, (str, Path)) else paths):
+        if p.is_dir():
+            found = sorted(p.glob("*.toml"))
+            if not found:
+                raise SpecError(f"no program (*.toml) in folder {p}")
+            out += found
+        else:
+            out.append(p)
+    return out
+
+
 def run_program(program_path, out, force: bool = False, resume: bool = False, jobs: int = 1,
-                only=None, progress: bool = True, inertial_number: Optional[float] = None) -> int:
-    """Run a program's runs into ``out/<program name>/<run name>``; returns 0 if all complete.
+                only=None, progress: bool = True, inertial_number: Optional[float] = None,
+                fast: bool = False) -> int:
+    """Run one or several programs (files or folders of them) into ``out/<program name>/<run name>``;
+    returns 0 if all runs complete.
 
     ``inertial_number``: run every shear stage at this target I instead of the program's rates
-    (``lammps_triax.rates``; run.json records it)."""
+    (``lammps_triax.rates``; run.json records it).  ``fast``: every stage of a checked kind at the
+    checked I (``RunSpec.with_verified_rates``) where that is faster.  With ``jobs`` > 1 every run of every program
+    goes into one pool of worker processes (:func:`_schedule`), the density calibrations included.
+    """
     from ..engine.plan import build_plan
-    prog = load_program(program_path)
-    runs = [r for r in prog.runs if not only or r.name in only]
-    if inertial_number is not None:
-        runs = [r.with_inertial_number(inertial_number) for r in runs]
-    if only and len(runs) != len(set(only)):
-        missing = set(only) - {r.name for r in runs}
-        raise RunFolderError(f"no run named {', '.join(sorted(missing))} in {program_path}")
-    for spec in runs:  # every spec is checked before anything runs
+    if fast and inertial_number is not None:
+        raise SpecError("give --fast or --inertial-number, not both")
+    progs = [load_program(p) for p in program_paths(program_path)]
+    names = [p.name for p in progs]
+    if len(set(names)) != len(names):
+        dup = sorted({n for n in names if names.count(n) > 1})
+        raise SpecError(f"two programs share the name {dup[0]!r}: their run folders would collide")
+    work = []   # (program name, spec)
+    for prog in progs:
+        runs = [r for r in prog.runs if not only or r.name in only]
+        if inertial_number is not None:
+            runs = [r.with_inertial_number(inertial_number) for r in runs]
+        if fast:
+            runs = [r.with_verified_rates() for r in runs]
+        work += [(prog.name, r) for r in runs]
+    if only:
+        missing = set(only) - {r.name for _, r in work}
+        if missing:
+            raise RunFolderError(f"no run named {', '.join(sorted(missing))} in {program_path}")
+    for _, spec in work:  # every spec is checked before anything runs
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             build_plan(density_stand_in(spec))
-    check_lab_references(runs)
-    if any(_has_target(s) for s in runs):
-        # target_rd / target_e0 -> mu_prep by calibrating on each run's own cloud (cached in
-        # OUT/_preparation); the preparation module runs compressions through this engine, so
-        # it is imported here, when needed, not at the top
-        from ..preparation import resolve_targets
-        runs = [resolve_targets(s, cache_dir=Path(out) / "_preparation", say=print) for s in runs]
-    base = Path(out) / prog.name
+    check_lab_references([s for _, s in work])
+    cache = Path(out) / "_preparation"
     from .._mpi import mpi_rank_size
     rank, _ = mpi_rank_size()
     say = print if rank == 0 else (lambda *a, **k: None)  # under mpirun every rank drives; one reports
-    results = []
-    if jobs <= 1 or len(runs) == 1:
-        for spec in runs:
-            results.append(_one(spec, base / spec.name, force, resume, progress))
+    if jobs <= 1 or len(work) == 1:
+        if any(_has_target(s) for _, s in work):
+            # target_rd / target_e0 -> mu_prep by calibrating on each run's own cloud (cached in
+            # OUT/_preparation), all before the first run, so an unreachable target stops them all;
+            # the preparation module runs compressions through this engine: imported when needed
+            from ..preparation import resolve_targets
+            work = [(g, resolve_targets(s, cache_dir=cache, say=say)) for g, s in work]
+        results = []
+        for g, spec in work:
+            results.append(_one(spec, Path(out) / g / spec.name, force, resume, progress))
             say(_line(results[-1]), flush=True)
     else:
-        from tqdm.auto import tqdm
-        with cf.ProcessPoolExecutor(max_workers=jobs) as ex, tqdm(total=len(runs), desc=prog.name, unit="run",
-                                                                  disable=None) as bar:
-            futs = [ex.submit(_one, spec, base / spec.name, force, resume, False) for spec in runs]
+        results = _schedule(work, Path(out), cache, jobs, force, resume)
+    failed = [r for r in results if r[1] != "complete"]
+    where = Path(out) / names[0] if len(names) == 1 else Path(out)
+    say(f"{len(results) - len(failed)} of {len(results)} runs complete in {where}", flush=True)
+    return 1 if failed else 0
+
+
+def _compress(spec: RunSpec, mu: float, pressures: list, cache: Path) -> None:
+    from ..preparation import Store, compress_series
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        compress_series(spec, mu, pressures, Store(spec, cache))
+
+
+def _resolve_and_run(spec: RunSpec, folder: Path, cache: Path, force: bool, resume: bool) -> tuple[str, str, str]:
+    if _has_target(spec):
+        from ..preparation import resolve_targets
+        try:
+            spec = resolve_targets(spec, cache_dir=cache)
+        except SpecError as exc:
+            return spec.name, "failed", str(exc)
+    return _one(spec, folder, force, resume, False)
+
+
+def _schedule(work: list, out: Path, cache: Path, jobs: int, force: bool, resume: bool) -> list:
+    """Every run of ``work`` [(program name, spec)] on ``jobs`` worker processes.
+
+    1. The compressions that every density calibration of a cloud needs (its limits and the ends
+       of the μ range at p′0, ``preparation.shared_compressions``), each once, in parallel.
+    2. Every target is checked against them (an unreachable one stops everything before any run,
+       as in the serial path).
+    3. The runs, those with a target first (their chains are the longest): each calibrates in its
+       worker (the search's own compressions; two runs with the same target share them through
+       the cache's locks), then runs.
+    Only at the step from 1 to 3 may a worker wait for another; before this pool, the serial
+    calibrations of the wall programs took most of their wall time (about 14 of 18 min).
+    Each run's search depends only on its own cloud and target, so it finds the same μ_prep as
+    the serial path, whatever else runs beside it.
+    """
+    from tqdm.auto import tqdm
+    from ..preparation import Store, calibrate, shared_compressions
+    targeted = [s for _, s in work if _has_target(s)]
+    shared, seen = [], set()
+    for spec in targeted:
+        store = Store(spec, cache)
+        for mu, ps in shared_compressions(spec):
+            k = (store.key, mu, tuple(ps))
+            if k not in seen and store.find(mu, ps) is None:
+                seen.add(k)
+                shared.append((spec, mu, ps))
+    with cf.ProcessPoolExecutor(max_workers=jobs) as ex:
+        if shared:
+            with tqdm(total=len(shared), desc="preparation", unit="compression", disable=None) as bar:
+                futs = [ex.submit(_compress, spec, mu, ps, cache) for spec, mu, ps in shared]
+                for f in cf.as_completed(futs):
+                    f.result()
+                    bar.update()
+        for spec in targeted:   # the reachability check reads the cache: no compression
+            s = spec.sample
+            calibrate(spec, target_rd=s.target_rd, target_e0=s.target_e0, cache_dir=cache, check_only=True)
+        # targeted runs first (calibration + run), then the rest, each group in program order
+        order = sorted(work, key=lambda gs: not _has_target(gs[1]))
+        results = []
+        with tqdm(total=len(order), desc="runs", unit="run", disable=None) as bar:
+            futs = [ex.submit(_resolve_and_run, spec, out / g / spec.name, cache, force, resume) for g, spec in order]
             for f in cf.as_completed(futs):
                 results.append(f.result())
                 bar.write(_line(results[-1]))
                 bar.update()
-    failed = [r for r in results if r[1] != "complete"]
-    say(f"{len(results) - len(failed)} of {len(results)} runs complete in {base}", flush=True)
-    return 1 if failed else 0
+    return results
 
 
 def _has_target(spec: RunSpec) -> bool:

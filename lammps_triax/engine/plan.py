@@ -256,8 +256,9 @@ def rate_record(st, I: float) -> dict:
     """What run.json says about a shear stage's rate: where it came from, its I, and the check."""
     return {"rate_from": "inertial_number" if getattr(st, "inertial_number", None) else "rate",
             "inertial_number": I, "rate_verified": st.kind in VERIFIED_KINDS and I <= VERIFIED_I * (1 + 1e-9),
-            "rate_check": f"{'/'.join(VERIFIED_KINDS)} stages at I <= {VERIFIED_I:g} are within 4x-slower rates by "
-                          f"less than the seed scatter ({VERIFIED_BY})"}
+            "rate_check": (f"{st.kind} stages at I <= {VERIFIED_I:g} are within 4x-slower rates by less than the "
+                           f"seed scatter ({VERIFIED_BY[st.kind]})" if st.kind in VERIFIED_KINDS else
+                           f"{st.kind} stages: no rate check (checked: {', '.join(VERIFIED_KINDS)})")}
 
 
 #: critical-state friction angle of the study's calibrated material: drained compression at
