@@ -22,6 +22,8 @@ Cache: every compression is stored in ``prep-<key>.json`` in the cache folder, t
 of what decides the result (material, grading, sample without its density settings, numerics,
 the compress stage's settings, the output intervals), so limits and calibration points are
 computed once per key; the compression runs themselves stay in ``runs/<key>/`` beside it.
+Several processes may share the cache (``lammps-triax run --jobs``): the store is changed under
+a file lock, and a compression another process is running is waited for, not repeated.
 The output intervals belong to the key because they change the trajectory a little (the
 history row's unbalanced force goes through pair->single()), and a small sample's e0 is
 sensitive to that: 200 spheres gave e_min 0.536 with rows every 500 steps and 0.522 every 1000.

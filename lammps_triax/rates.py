@@ -15,6 +15,8 @@ from __future__ import annotations
 import math
 
 #: the largest inertial number checked against a 4× slower rate, and the stage kinds checked
+#: (I = 1e-3 against 2.5e-4 passed too, for all three kinds: results/rate_convergence/I1e-3/; not
+#: adopted yet: it equals numerics.inertial_warn, and the time-to-solution figures are at 5e-4)
 VERIFIED_I = 5e-4
 VERIFIED_KINDS = ("drained", "undrained", "cyclic")
 _RC = "analysis/results/rate_convergence/"

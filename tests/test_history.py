@@ -19,3 +19,7 @@ def test_shear_figures_on_a_linear_history():
     assert math.isclose(f["p@5"], 200.0 + 500.0 / 3)
     assert math.isclose(f["eps_v@5"], -2.5)                     # in %, from the stage start
     assert math.isnan(f["q@10"])                                # beyond the stage's last row
+    # a stage that stops 2e-7 short of its end strain (the stage-end tolerance) still gives it
+    short = shear.assign(eps_a=shear.eps_a - 2e-7 * (ea == ea[-1]))
+    g = shear_figures(pd.concat([prep, short], ignore_index=True), "drained", (0.06, 0.0601))
+    assert math.isclose(g["q@6"], 605.0) and math.isnan(g["q@6.01"])
