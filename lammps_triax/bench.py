@@ -354,9 +354,12 @@ def time_to_solution(programs: list[Path], out: Path, jobs: int = 2, inertial_nu
         g["runs"] += 1
         g["complete"] += rec.get("status") == "complete"
         g["run_wall_s"] += float(rec.get("wall_s") or 0.0)
-    return {"programs": [str(p) for p in programs], "command": " ".join(["lammps-triax", *cmd[3:]]), "wall_s": wall,
+    # the output folder is a temporary one: recorded as OUT, not as this machine's path
+    shown = [("OUT" if c == str(out) else c) for c in cmd[3:]]
+    tail = [line.replace(str(out), "OUT") for line in res.stdout.strip().splitlines()[-3:]] if res.stdout else []
+    return {"programs": [str(p) for p in programs], "command": " ".join(["lammps-triax", *shown]), "wall_s": wall,
             "returncode": res.returncode, "jobs": jobs, "inertial_number": inertial_number, "fast": fast,
-            "per_program_worker_s": per, "tail": res.stdout.strip().splitlines()[-3:] if res.stdout else [],
+            "per_program_worker_s": per, "tail": tail,
             "stderr_tail": res.stderr.strip().splitlines()[-3:] if res.returncode else []}
 
 
