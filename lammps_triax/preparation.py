@@ -252,6 +252,11 @@ def limits(spec: RunSpec, settings: LimitSettings = LimitSettings(), cache_dir=N
 MU_SCALE = 0.3
 
 
+def _mu_point(mu: float) -> float:
+    """μ_prep as the search evaluates and caches it (4 decimals)."""
+    return round(float(mu), 4)
+
+
 def _t(mu: float, mu_max: float) -> float:
     return (1 - math.exp(-mu / MU_SCALE)) / (1 - math.exp(-mu_max / MU_SCALE))
 
@@ -283,7 +288,7 @@ def calibrate(spec: RunSpec, target_rd: Optional[float] = None, target_e0: Optio
     f = {}
 
     def ev(mu: float) -> float:
-        mu = round(float(mu), 4)
+        mu = _mu_point(mu)
         if mu not in f:
             f[mu] = e0_at(spec, mu, p0, store, say) - e_t
         return mu
@@ -342,7 +347,7 @@ def shared_compressions(spec: RunSpec, mu_max: float = 0.51,
     :func:`calibrate` asks for them; they can be computed in parallel beforehand)."""
     p0 = spec.stages[0].p or spec.sample.p0
     need = [(float(settings.mu_dense), [float(settings.p)]), (float(settings.mu_loose), [float(settings.p)]),
-            (0.0, [float(p0)]), (round(float(mu_max), 4), [float(p0)])]
+            (0.0, [float(p0)]), (_mu_point(mu_max), [float(p0)])]
     return [x for i, x in enumerate(need) if x not in need[:i]]
 
 

@@ -10,7 +10,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Literal, Optional, Union
 
-from .rates import rate_for_inertial_number
+from .rates import VERIFIED_I, VERIFIED_KINDS, inertial_number, rate_for_inertial_number
 from .validation import SpecError, build, check_range, to_dict
 
 #: the lab limits of Karlsruhe fine sand (DIN 18126), for reference only: DEM relative
@@ -393,23 +393,24 @@ class RunSpec:
         """Every shear stage of a checked kind (rates.VERIFIED_KINDS) at the checked inertial
         number rates.VERIFIED_I, where that is faster than its own rate (a faster rate a stage
         already has is kept, and so is every stage of a kind not checked)."""
-        from .rates import VERIFIED_I, VERIFIED_KINDS, inertial_number
-
         def fast(st):
             if st.kind not in VERIFIED_KINDS or not hasattr(st, "inertial_number"):
                 return st
-            p = getattr(st, "cell_pressure", None) or self.sample.p0
-            if inertial_number(st.rate, self.grading.d50_dem, self.material.density, p) >= VERIFIED_I:
+            if inertial_number(st.rate, self.grading.d50_dem, self.material.density, self.stage_pressure(st)) >= VERIFIED_I:
                 return st
             return dataclasses.replace(st, inertial_number=VERIFIED_I)
         return dataclasses.replace(self, stages=tuple(fast(st) for st in self.stages))
+
+    def stage_pressure(self, st) -> float:
+        """The confining pressure p′ (Pa) a shear stage's inertial number refers to: a drained
+        stage's cell pressure if it has one, else the sample's p′0."""
+        return getattr(st, "cell_pressure", None) or self.sample.p0
 
     def _resolve_rate(self, st):
         I = getattr(st, "inertial_number", None)
         if I is None or not I > 0:
             return st
-        p = getattr(st, "cell_pressure", None) or self.sample.p0
-        rate = rate_for_inertial_number(I, self.grading.d50_dem, self.material.density, p)
+        rate = rate_for_inertial_number(I, self.grading.d50_dem, self.material.density, self.stage_pressure(st))
         return st if st.rate == rate else dataclasses.replace(st, rate=rate)
 
     def validate(self, prefix: str = "") -> None:

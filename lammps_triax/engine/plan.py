@@ -291,7 +291,7 @@ def _stage_plan(i: int, st, spec: RunSpec, dt: float, msgs: list[str]) -> StageP
                       friction=spec.material.friction if st.kind == "equilibrate" else None)
         return StagePlan(i, st.kind, st.kind, "stages/compress.lmp.j2", st.max_steps, chunk, st.max_rate, params)
     if st.kind in ("drained", "undrained"):
-        I = _check_rate(f"{key}.rate", st.rate, getattr(st, "cell_pressure", None) or p0, spec, msgs)
+        I = _check_rate(f"{key}.rate", st.rate, spec.stage_pressure(st), spec, msgs)
         budget = int(round(st.eps_a_end / (st.rate * dt)))
         params = dict(eps_a_end=st.eps_a_end, rate_record=rate_record(st, I))
         if st.kind == "drained":
