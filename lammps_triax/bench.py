@@ -350,10 +350,14 @@ def time_to_solution(programs: list[Path], out: Path, jobs: int = 2, inertial_nu
     found += [("calibration compressions", rj) for rj in sorted(Path(out).glob("_preparation/runs/*/*/run.json"))]
     for group, rj in found:
         rec = read_json(rj)
-        g = per.setdefault(group, {"runs": 0, "complete": 0, "run_wall_s": 0.0})
+        g = per.setdefault(group, {"runs": 0, "complete": 0, "run_wall_s": 0.0, "copied": 0, "first_stage_from_cache": 0})
         g["runs"] += 1
         g["complete"] += rec.get("status") == "complete"
-        g["run_wall_s"] += float(rec.get("wall_s") or 0.0)
+        # a copied run (the same run in another program) took no worker time; a run that started
+        # after the calibration's compression took only its own (the compression is counted there)
+        g["copied"] += bool(rec.get("copied_from"))
+        g["first_stage_from_cache"] += bool((rec.get("first_stage_from") or {}).get("used"))
+        g["run_wall_s"] += 0.0 if rec.get("copied_from") else float(rec.get("wall_s") or 0.0)
     # the output folder is a temporary one: recorded as OUT, not as this machine's path
     shown = [("OUT" if c == str(out) else c) for c in cmd[3:]]
     tail = [line.replace(str(out), "OUT") for line in res.stdout.strip().splitlines()[-3:]] if res.stdout else []
@@ -394,7 +398,8 @@ def run_bench(out: Path, sections=("per_step", "scaling"), steps: int = 20000, r
             r = result["time_to_solution"]
             for g, v in r["per_program_worker_s"].items():
                 print(f"time to solution: {g}: {v['complete']} of {v['runs']} runs complete, {v['run_wall_s'] / 60:.1f} "
-                      "worker-min")
+                      f"worker-min ({v.get('copied', 0)} copied, {v.get('first_stage_from_cache', 0)} started after "
+                      "a cached compression)")
             from .engine.batch import program_paths
             print(f"time to solution: {len(program_paths(programs))} programs in one command, {r['wall_s'] / 60:.1f} min wall with "
                   f"--jobs {r['jobs']} (exit {r['returncode']})")

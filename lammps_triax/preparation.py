@@ -192,7 +192,8 @@ def compression_spec(spec: RunSpec, mu: float, pressures) -> RunSpec:
     sample = dataclasses.replace(spec.sample, mu_prep=float(mu), target_rd=None, target_e0=None,
                                  p0=float(pressures[0]))
     stages = tuple(dataclasses.replace(st, p=float(p)) for p in pressures)
-    output = dataclasses.replace(spec.output, restart_each_stage=False)
+    # the restarts let a run whose first stage this is start after it (first_stage_folder)
+    output = spec.output
     name = f"prep_mu{mu:.6g}"
     return spec.replace(name=name, sample=sample, stages=stages, output=output, compare_with=None,
                         notes="lammps_triax.preparation compression")
@@ -349,6 +350,19 @@ def shared_compressions(spec: RunSpec, mu_max: float = 0.51,
     need = [(float(settings.mu_dense), [float(settings.p)]), (float(settings.mu_loose), [float(settings.p)]),
             (0.0, [float(p0)]), (_mu_point(mu_max), [float(p0)])]
     return [x for i, x in enumerate(need) if x not in need[:i]]
+
+
+def first_stage_folder(spec: RunSpec, cache_dir=None) -> Optional[Path]:
+    """The cached compression of this spec's cloud with its μ_prep to p′0 (None if there is none):
+    for a run with a density target, the calibration's last compression, which is the run's own
+    first stage (``engine.runner.run_spec(first_stage_from=...)`` checks that and starts after it)."""
+    st = spec.stages[0] if spec.stages else None
+    if spec.sample.mu_prep is None or not isinstance(st, Compress) or st.kind != "compress":
+        return None
+    store = Store(spec, cache_dir)
+    p0 = float(st.p or spec.sample.p0)
+    folder = store.run_dir(float(spec.sample.mu_prep), [p0])
+    return folder if (folder / "run.json").exists() else None
 
 
 def resolve_targets(spec: RunSpec, cache_dir=None, say: Callable = lambda s: None, **kw) -> RunSpec:

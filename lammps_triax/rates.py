@@ -14,17 +14,21 @@ from __future__ import annotations
 
 import math
 
-#: the largest inertial number checked against a 4× slower rate, and the stage kinds checked
-#: (I = 1e-3 against 2.5e-4 passed too, for all three kinds: results/rate_convergence/I1e-3/; not
-#: adopted yet: it equals numerics.inertial_warn, and the time-to-solution figures are at 5e-4)
-VERIFIED_I = 5e-4
+#: the largest inertial number checked against a 4× slower rate, and the stage kinds checked:
+#: I = 1e-3 against 2.5e-4 (results/rate_convergence/I1e-3/: drained and undrained at μ_prep 0.105,
+#: cyclic at μ_prep 0.3, q_amp 25 kPa; 3 seeds) and, before it, 5e-4 against 1.25e-4 (the tables
+#: in ``VERIFIED_BY``); 1e-3 is also the quasi-static bound numerics.inertial_warn
+VERIFIED_I = 1e-3
 VERIFIED_KINDS = ("drained", "undrained", "cyclic")
 _RC = "analysis/results/rate_convergence/"
+_RC3 = _RC + "I1e-3/"
 #: the study behind each checked kind; cyclic: μ_prep 0.3 at q_amp 25 kPa (p′ falls to 116-188 kPa
 #: by cycle 5, N_liq 6/11/11 at both rates) and at 40 kPa (all liquefy in 1-4 cycles, N_liq
 #: within 0.33); μ_prep 0.2 and 0.105 at 40 kPa barely degrade (p′ after 5 cycles 197/200 kPa)
-VERIFIED_BY = {"drained": _RC + "rate_convergence.md", "undrained": _RC + "rate_convergence.md",
-               "cyclic": _RC + "rate_convergence_cyclic_mu0.3_q25.md, " + _RC + "rate_convergence_cyclic.md"}
+VERIFIED_BY = {"drained": _RC3 + "rate_convergence.md, " + _RC + "rate_convergence.md",
+               "undrained": _RC3 + "rate_convergence.md, " + _RC + "rate_convergence.md",
+               "cyclic": _RC3 + "rate_convergence_cyclic_mu0.3_q25.md, " + _RC + "rate_convergence_cyclic_mu0.3_q25.md, "
+               + _RC + "rate_convergence_cyclic.md"}
 
 
 def inertial_number(rate: float, d50: float, density: float, p: float) -> float:

@@ -180,7 +180,7 @@ def test_limit_void_ratios_ordered_and_walls_looser(limits_both):
 
 def rd_program(tmp_path, cache, name: str, rd: float):
     """A compress-only program with target_rd, and an output folder whose preparation cache holds
-    the limits computed above (so no limit compression runs again)."""
+    the limits computed above (so no limit compression runs again), with their run folders."""
     prog = tmp_path / f"{name}.toml"
     prog.write_text(textwrap.dedent(f"""
         name = "{name}"
@@ -194,10 +194,18 @@ def rd_program(tmp_path, cache, name: str, rd: float):
         kind = "compress"
     """))
     out = tmp_path / "out"
-    (out / "_preparation").mkdir(parents=True)
-    for f in cache.glob("prep-*.json"):
-        (out / "_preparation" / f.name).write_text(f.read_text())
+    out.mkdir()
+    import shutil
+    shutil.copytree(cache, out / "_preparation")
     return prog, out
+
+
+SHORT_SHEAR = """
+    [[stages]]
+    kind = "drained"
+    rate = 0.5
+    eps_a_end = 0.002
+"""
 
 
 def test_target_rd_run_reaches_its_rd(limits_both, cache, tmp_path):
@@ -205,16 +213,34 @@ def test_target_rd_run_reaches_its_rd(limits_both, cache, tmp_path):
 
     Run as ``lammps-triax run FOLDER --jobs 2`` beside a second program without a target: the
     calibration runs in the shared worker pool (the μ-range ends first, then the search), and its
-    μ_prep is the one the serial search finds from the same cache (checked at the end)."""
+    μ_prep is the one the serial search finds from the same cache (checked at the end).
+    The targeted run starts after the calibration's last compression, which the cache holds: its
+    history equals, byte for byte, that of the same run computed from its cloud in a folder
+    without a cache."""
     from lammps_triax.engine.batch import run_program
+    from lammps_triax.engine.runner import run_spec
+    from lammps_triax.specs import run_spec_from_dict
     lim = limits_both["periodic"]
     prog, out = rd_program(tmp_path, cache, "rd", 0.5)
+    prog.write_text(prog.read_text() + textwrap.dedent(SHORT_SHEAR))
     (tmp_path / "plain.toml").write_text(prog.read_text().replace('name = "rd"', 'name = "plain"')
                                          .replace("target_rd = 0.5", "mu_prep = 0.2"))
+    # a third program with the same run under another name: run once, copied
+    (tmp_path / "twin.toml").write_text((tmp_path / "plain.toml").read_text().replace('name = "plain"', 'name = "twin"'))
     assert run_program(tmp_path, out, progress=False, jobs=2) == 0
     plain = json.loads((out / "plain" / "plain" / "run.json").read_text())
     assert plain["status"] == "complete" and plain["spec"]["sample"]["mu_prep"] == 0.2
+    assert "first_stage_from" not in plain   # (the cache has no compression with μ_prep 0.2)
+    twin = json.loads((out / "twin" / "twin" / "run.json").read_text())
+    assert twin["copied_from"] == str(out / "plain" / "plain") and twin["spec"]["name"] == "twin"
+    assert twin["stages"] == plain["stages"]
+    assert (out / "twin" / "twin" / "history.csv").read_bytes() == (out / "plain" / "plain" / "history.csv").read_bytes()
     rec = json.loads((out / "rd" / "rd" / "run.json").read_text())
+    assert rec["first_stage_from"]["used"] and [s["label"] for s in rec["stages"]] == ["compress", "drained"]
+    alone = tmp_path / "alone"
+    with pytest.warns(UserWarning):   # (the short shear is at the preparation friction)
+        run_spec(run_spec_from_dict(rec["spec"]), alone, progress=False)
+    assert (alone / "history.csv").read_text() == (out / "rd" / "rd" / "history.csv").read_text()
     e0 = rec["stages"][0]["e"]
     assert abs(lim.rd(e0) - 0.5) <= 0.02
     mu = rec["spec"]["sample"]["mu_prep"]
@@ -224,6 +250,24 @@ def test_target_rd_run_reaches_its_rd(limits_both, cache, tmp_path):
     n_series = len(store.data["series"])
     cal = prep.calibrate(spec_for("periodic"), target_rd=0.5, cache_dir=out / "_preparation")
     assert cal.mu_prep == mu and len(prep.Store(spec_for("periodic"), out / "_preparation").data["series"]) == n_series
+
+
+def test_first_stage_from_another_compression_is_not_used(limits_both, cache):
+    """A cached compression with another μ_prep (or from another cloud) is not taken for a run's
+    first stage, whatever folder is offered."""
+    from lammps_triax.engine.plan import build_plan
+    from lammps_triax.engine.runner import first_stage_source
+    dense = prep.Store(spec_for("walls"), cache).run_dir(0.0, [100e3])
+    assert (dense / "run.json").exists()
+    same, _ = first_stage_source(build_plan(spec_for("walls", mu_prep=0.0)), dense)
+    assert same is not None and same["label"] == "compress"
+    for other in (spec_for("walls", mu_prep=0.51), spec_for("walls", mu_prep=0.0, seed=2),
+                  spec_for("periodic", mu_prep=0.0)):
+        src, why = first_stage_source(build_plan(other), dense)
+        assert src is None and "another first stage" in why
+    curve = prep.Store(spec_for("periodic"), cache).run_dir(0.0, [100e3, 150e3])   # two stages
+    src, why = first_stage_source(build_plan(spec_for("periodic", mu_prep=0.0)), curve)
+    assert src is None and "one stage" in why
 
 
 @pytest.mark.parametrize("jobs", ["1", "2"])

@@ -100,3 +100,6 @@ def test_fast_runs_checked_kinds_at_the_checked_number_and_never_slows_a_stage(k
     assert fast.stages[:2] == spec.stages[:2]
     rec = plan_record(build_plan(fast))["stages"][2]
     assert rec["rate_from"] == ("inertial_number" if expected != rate else "rate")
+    if expected != rate:   # at the checked I (= the quasi-static bound): no "not quasi-static" warning
+        assert rec["inertial_number"] == pytest.approx(VERIFIED_I, rel=1e-12) and rec["rate_verified"]
+        assert not [w for w in build_plan(fast).warnings if "quasi-static" in w]

@@ -40,10 +40,17 @@ def check_lab_references(runs: list[RunSpec], lab_dir=None) -> None:
                             f"allowed: one of its {len(ids)} test ids ({', '.join(sorted(ids)[:4])}, ...)")
 
 
-def _one(spec: RunSpec, folder: Path, force: bool, resume: bool, progress: bool) -> tuple[str, str, str]:
+def _one(spec: RunSpec, folder: Path, force: bool, resume: bool, progress: bool,
+         cache: Optional[Path] = None) -> tuple[str, str, str]:
+    """Run one spec; with ``cache``, a first stage the preparation cache already holds (a density
+    calibration's last compression) is not computed again (``runner.run_spec(first_stage_from)``)."""
     try:
         skip = resume and not force and folder_status(folder) == "complete"
-        rec = run_spec(spec, folder, force=force, resume=resume, progress=progress)
+        first = None
+        if cache is not None and cache.exists():
+            from ..preparation import first_stage_folder
+            first = first_stage_folder(spec, cache)
+        rec = run_spec(spec, folder, force=force, resume=resume, progress=progress, first_stage_from=first)
         return spec.name, rec["status"], "already complete, skipped" if skip else ""
     except (RunFailed, RunFolderError) as exc:
         return spec.name, "failed", str(exc)
@@ -105,6 +112,7 @@ def run_program(program_path, out, force: bool = False, resume: bool = False, jo
     from .._mpi import mpi_rank_size
     rank, _ = mpi_rank_size()
     say = print if rank == 0 else (lambda *a, **k: None)  # under mpirun every rank drives; one reports
+    work, twins = _twins(work)
     if jobs <= 1 or len(work) == 1:
         if any(_has_target(s) for _, s in work):
             # target_rd / target_e0 -> mu_prep by calibrating on each run's own cloud (cached in
@@ -114,14 +122,48 @@ def run_program(program_path, out, force: bool = False, resume: bool = False, jo
             work = [(g, resolve_targets(s, cache_dir=cache, say=say)) for g, s in work]
         results = []
         for g, spec in work:
-            results.append(_one(spec, Path(out) / g / spec.name, force, resume, progress))
+            results.append(_one(spec, Path(out) / g / spec.name, force, resume, progress, cache))
             say(_line(results[-1]), flush=True)
     else:
         results = _schedule(work, Path(out), cache, jobs, force, resume)
+    for g, spec, (g0, spec0) in twins:   # the same run in another program: copied
+        results.append(_copy(Path(out) / g0 / spec0.name, spec, Path(out) / g / spec.name, force, resume))
+        say(_line(results[-1]), flush=True)
     failed = [r for r in results if r[1] != "complete"]
     where = Path(out) / names[0] if len(names) == 1 else Path(out)
     say(f"{len(results) - len(failed)} of {len(results)} runs complete in {where}", flush=True)
     return 1 if failed else 0
+
+
+def _twins(work: list) -> tuple[list, list]:
+    """``work`` without runs that compute what an earlier one does (same spec apart from name,
+    notes and compare_with, ``runner.same_run_key``; e.g. a sample that two thesis tables
+    share), and those as [(program, spec, (program, spec) of the one that runs)]."""
+    from .runner import same_run_key
+    first, keep, twins = {}, [], []
+    for g, spec in work:
+        k = same_run_key(spec)
+        if k in first:
+            twins.append((g, spec, first[k]))
+        else:
+            first[k] = (g, spec)
+            keep.append((g, spec))
+    return keep, twins
+
+
+def _copy(source: Path, spec: RunSpec, folder: Path, force: bool, resume: bool) -> tuple[str, str, str]:
+    from ..io import read_json
+    from ..specs import run_spec_from_dict
+    from .runner import copy_run
+    if folder_status(source) != "complete":
+        return spec.name, "failed", f"not run: the same run {source} did not complete"
+    # the source's spec as it ran (a density target resolved to its μ_prep, with the note), renamed
+    ran = run_spec_from_dict(read_json(source / "run.json")["spec"])
+    try:
+        copy_run(source, ran.replace(name=spec.name, compare_with=spec.compare_with), folder, force=force, resume=resume)
+    except RunFolderError as exc:
+        return spec.name, "failed", str(exc)
+    return spec.name, "complete", f"the same run as {source.parent.name}/{source.name}, copied"
 
 
 def _compress(spec: RunSpec, mu: float, pressures: list, cache: Path) -> None:
@@ -138,7 +180,7 @@ def _resolve_and_run(spec: RunSpec, folder: Path, cache: Path, force: bool, resu
             spec = resolve_targets(spec, cache_dir=cache)
         except SpecError as exc:
             return spec.name, "failed", str(exc)
-    return _one(spec, folder, force, resume, False)
+    return _one(spec, folder, force, resume, False, cache)
 
 
 def _schedule(work: list, out: Path, cache: Path, jobs: int, force: bool, resume: bool) -> list:

@@ -247,7 +247,7 @@ def _check_rate(key: str, rate: float, p: float, spec: RunSpec, msgs: list[str])
         raise SpecError(f"{key} = {rate} 1/s gives inertial number I = {I:.3g} at p′ = {p / 1e3:.0f} kPa, above "
                         f"numerics.inertial_max = {spec.numerics.inertial_max}: allowed rate ≤ "
                         f"{rate * spec.numerics.inertial_max / I:.4g} 1/s")
-    if I > spec.numerics.inertial_warn:
+    if I > spec.numerics.inertial_warn * (1 + 1e-9):   # a rate set from I = inertial_warn rounds to it
         msgs.append(f"{key}: inertial number I = {I:.3g} > {spec.numerics.inertial_warn} (not quasi-static)")
     return I
 
@@ -362,6 +362,12 @@ def atom_id(k: int) -> int:
 
 def write_cloud_data(path, plan: RunPlan) -> None:
     """LAMMPS data file of the initial cloud (atom_style sphere: id type diameter density x y z)."""
+    from ..io import atomic_write_text
+    atomic_write_text(path, cloud_data_text(plan))
+
+
+def cloud_data_text(plan: RunPlan) -> str:
+    """The text of :func:`write_cloud_data` (its first line names the run)."""
     L = float(plan.side)
     d = plan.classes.per_particle_diameters()
     t = plan.classes.per_particle_types()
@@ -371,5 +377,4 @@ def write_cloud_data(path, plan: RunPlan) -> None:
              f"0 {L!r} xlo xhi", f"0 {L!r} ylo yhi", f"0 {L!r} zlo zhi", "", "Atoms # sphere", ""]
     for k, (x, y, z) in enumerate(plan.positions.tolist(), start=1):
         lines.append(f"{atom_id(k)} {t[k - 1]} {float(d[k - 1])!r} {rho!r} {x!r} {y!r} {z!r}")
-    from ..io import atomic_write_text
-    atomic_write_text(path, "\n".join(lines) + "\n")
+    return "\n".join(lines) + "\n"

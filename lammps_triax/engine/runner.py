@@ -42,7 +42,7 @@ from .._mpi import mpi_rank_size
 from ..io import atomic_write_json, atomic_write_text, read_json
 from ..specs import RunSpec
 from .driver import LammpsSession, RunFailed
-from .plan import RunPlan, build_plan, prep_friction
+from .plan import RunPlan, build_plan, cloud_data_text, prep_friction, write_cloud_data
 from .signals import Terminated, sigterm_deferred  # Terminated: part of this module's API
 
 #: files a run writes (removed by a forced restart of the run; anything else in the folder is kept)
@@ -283,13 +283,73 @@ def _reason(exc: BaseException) -> str:
 
 # -- running ----------------------------------------------------------------------------
 
+def _commands(text: str) -> list[str]:
+    """LAMMPS input without its comment lines (the run's name is in them)."""
+    return [ln for ln in text.splitlines() if not ln.lstrip().startswith("#")]
+
+
+def _first_stage_text(plan: RunPlan) -> list:
+    """What LAMMPS executes up to the end of stage 1 and its restart, apart from the chunk loop."""
+    from .render import render_after_chunk, render_save_stage, render_setup, render_stage_begin, render_stage_end
+    ctx = plan.context()
+    ctx["restart_each_stage"] = plan.spec.output.restart_each_stage
+    st = plan.stages[0]
+    return [_commands(render_setup(plan, ctx)), _commands(render_stage_begin(st, ctx)),
+            _commands(render_after_chunk(st, ctx)), _commands(render_stage_end(st, ctx)),
+            _commands(render_save_stage(st, ctx)), st.budget, st.chunk, plan.dt]
+
+
+def first_stage_source(plan: RunPlan, source) -> tuple[Optional[dict], str]:
+    """(stage-1 record, "") if the complete run in ``source`` is of one stage, exactly this plan's
+    first stage (same commands apart from comments, same cloud.data, same budget, chunks and time step) and
+    kept its restart; else (None, why not).  Such a run ends stage 1 in the same state, bit for
+    bit (serial runs are deterministic; a continued run equals an uninterrupted one,
+    tests/test_resume.py), so :func:`run_spec` may start from it."""
+    from ..specs import run_spec_from_dict
+    source = Path(source)
+    import warnings
+    try:
+        rec = read_json(source / "run.json")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")   # (its own run gave them)
+            other = build_plan(run_spec_from_dict(rec["spec"]))
+    except Exception as exc:  # noqa: BLE001 - no usable source: the run computes stage 1 itself
+        return None, f"no usable run in {source} ({type(exc).__name__}: {exc})"
+    stages = rec.get("stages") or []
+    if rec.get("status") != "complete" or len(stages) != 1 or not stages[0].get("complete"):
+        return None, f"{source} holds no complete run of one stage"
+    if not plan.spec.output.restart_each_stage or not (source / stages[0]["restart"]).exists():
+        return None, "no restart after stage 1"
+    try:
+        cloud = (source / "cloud.data").read_text().split("\n", 1)[1]
+    except (OSError, IndexError):
+        cloud = None
+    if _first_stage_text(other) != _first_stage_text(plan) or cloud != cloud_data_text(plan).split("\n", 1)[1]:
+        return None, f"{source} ran another first stage"
+    return stages[0], ""
+
+
+def _start_from_source(folder: Path, plan: RunPlan, source: Path) -> None:
+    """Copy what stage 1 of the run in ``source`` wrote (history, inputs, log, restart, dumps)."""
+    import shutil
+    label = plan.stages[0].label
+    names = ["history.csv", "input.lmp", "log.lammps"] + [p.name for p in source.iterdir() if
+                                                          p.name.startswith((f"dump.1_{label}.", f"stage1_{label}"))]
+    for name in names:
+        if (source / name).exists():
+            shutil.copyfile(source / name, folder / name)
+
+
 def run_spec(spec: RunSpec, folder, force: bool = False, resume: bool = False, progress: bool = True,
-             plan: Optional[RunPlan] = None) -> dict:
+             plan: Optional[RunPlan] = None, first_stage_from=None) -> dict:
     """Run one spec in ``folder``; returns the run record (also in run.json).
 
     Raises RunFolderError when the folder may not be used as asked, and RunFailed (after
     recording status 'failed' with the reason and keeping every file) when a stage fails.
     ``plan`` overrides the plan built from ``spec`` (tests use it to bypass validation).
+    ``first_stage_from``: a run folder (the density calibration's compression) whose first stage
+    is this run's (:func:`first_stage_source`): a new run starts after it from its restart
+    instead of computing it again; run.json's ``first_stage_from`` says so.  Otherwise ignored.
 
     Under MPI every rank calls this; rank 0 locks the folder and writes the records.
     """
@@ -304,6 +364,9 @@ def run_spec(spec: RunSpec, folder, force: bool = False, resume: bool = False, p
             return previous
         folder.mkdir(parents=True, exist_ok=True)
         now = _dt.datetime.now().isoformat(timespec="seconds")
+        source, why_not = None, "the run continues an earlier attempt"
+        if start_stage == 1 and first_stage_from is not None:
+            source, why_not = first_stage_source(plan, first_stage_from)
         if start_stage == 1:
             if rank == 0:
                 _clean(folder)
@@ -317,6 +380,15 @@ def run_spec(spec: RunSpec, folder, force: bool = False, resume: bool = False, p
                                                      "previous_reason": previous.get("reason")})
             if rank == 0:
                 _prepare_resume(folder, plan, start_stage, int(done_stages[-1]["end_step"]))
+        if source is not None:   # stage 1 is the calibration's compression: start after it
+            if rank == 0:
+                write_cloud_data(folder / "cloud.data", plan)
+                _start_from_source(folder, plan, Path(first_stage_from))
+            record["first_stage_from"] = {"folder": str(first_stage_from), "used": True, "wall_s": source.get("wall_s")}
+            start_stage, done_stages = 2, [source]
+            record["stages"] = list(done_stages)
+        elif first_stage_from is not None:
+            record["first_stage_from"] = {"folder": str(first_stage_from), "used": False, "why": why_not}
         for stale in ("summary", "failed_stage", "failed_step", "finished"):  # of the interrupted attempt
             record.pop(stale, None)
         write = (lambda: atomic_write_json(folder / "run.json", record)) if rank == 0 else (lambda: None)
@@ -328,8 +400,9 @@ def run_spec(spec: RunSpec, folder, force: bool = False, resume: bool = False, p
             if start_stage == 1:
                 session.setup()
             else:
+                what = f"stage 1 from {first_stage_from}" if source is not None else "resumed"
                 continue_from_restart(session, done_stages[-1]["restart"], start_stage - 1,
-                                      note=f"resumed: stage {start_stage} ({now})")
+                                      note=f"{what}: stage {start_stage} ({now})")
             # first write only now: read_data/read_restart are collective, so under MPI every rank
             # has read the old run.json (and taken the same decision) before rank 0 replaces it
             write()
@@ -362,6 +435,40 @@ def run_spec(spec: RunSpec, folder, force: bool = False, resume: bool = False, p
                 record["summary"] = {"error": f"{type(exc).__name__}: {exc}"}
             write()
         return record
+
+
+def same_run_key(spec) -> str:
+    """What decides a run's result: its spec (a RunSpec or its dict) without name, notes and
+    compare_with (two runs with the same key compute the same thing)."""
+    import json
+    d = dict(spec) if isinstance(spec, dict) else spec.to_dict()
+    for k in ("name", "notes", "compare_with"):
+        d.pop(k, None)
+    return json.dumps(d, sort_keys=True, default=str)
+
+
+def copy_run(source, spec: RunSpec, folder, force: bool = False, resume: bool = False) -> dict:
+    """Give ``folder`` the complete run in ``source`` of a spec that computes the same (same
+    :func:`same_run_key`) instead of running it again; its run.json names this spec and says
+    ``copied_from``.  The folder rules are :func:`run_spec`'s (a complete run is kept with
+    ``resume``, overwritten only with ``force``)."""
+    import shutil
+    source, folder = Path(source), Path(folder)
+    rec = read_json(source / "run.json")
+    if rec.get("status") != "complete" or same_run_key(rec["spec"]) != same_run_key(spec):
+        raise RunFolderError(f"{source} holds no complete run of the same spec as {spec.name}")
+    with RunLock(folder):
+        previous = _read_record(folder)
+        start, _ = _start_point(folder, spec, previous, force, resume)
+        if start is None:
+            return previous
+        _clean(folder)
+        for p in source.iterdir():
+            if p.is_file() and p.name not in (".lock", "run.json"):
+                shutil.copyfile(p, folder / p.name)
+        out = dict(rec, name=spec.name, spec=spec.to_dict(), copied_from=str(source))
+        atomic_write_json(folder / "run.json", out)
+    return out
 
 
 def _prepare_resume(folder: Path, plan: RunPlan, start_stage: int, last_step: int) -> None:
