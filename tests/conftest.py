@@ -63,3 +63,14 @@ def execute_notebook(name: str, env: dict, timeout: int = 300):
             else:
                 os.environ[k] = v
     return nb
+
+
+#: test files that take the longest (the hidden-effect studies: about half of the suite's time),
+#: collected first so that with ``-n 2 --dist loadfile`` one worker starts them while the other
+#: runs the rest, instead of one starting them last and running on alone
+LONGEST_FIRST = ("test_hidden_effect.py",)
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda it: rank.get(Path(str(it.fspath)).name, len(rank)))   # stable: others keep their order
