@@ -292,7 +292,6 @@ def _first_stage_text(plan: RunPlan) -> list:
     """What LAMMPS executes up to the end of stage 1 and its restart, apart from the chunk loop."""
     from .render import render_after_chunk, render_save_stage, render_setup, render_stage_begin, render_stage_end
     ctx = plan.context()
-    ctx["restart_each_stage"] = plan.spec.output.restart_each_stage
     st = plan.stages[0]
     return [_commands(render_setup(plan, ctx)), _commands(render_stage_begin(st, ctx)),
             _commands(render_after_chunk(st, ctx)), _commands(render_stage_end(st, ctx)),
