@@ -186,16 +186,21 @@ def file_lock(path: Path):
 
 # -- compressions ----------------------------------------------------------------------------
 
+def compress_pressure(spec: RunSpec) -> float:
+    """p′0 (Pa) that the run's first (compress) stage compresses to: its own ``p``, else sample.p0."""
+    return float(spec.stages[0].p or spec.sample.p0)
+
+
 def compression_spec(spec: RunSpec, mu: float, pressures) -> RunSpec:
     """The run's cloud compressed with friction μ through ``pressures`` (Pa), one compress stage each."""
     st = spec.stages[0]
     sample = dataclasses.replace(spec.sample, mu_prep=float(mu), target_rd=None, target_e0=None,
                                  p0=float(pressures[0]))
     stages = tuple(dataclasses.replace(st, p=float(p)) for p in pressures)
-    # the restarts let a run whose first stage this is start after it (first_stage_folder)
-    output = spec.output
+    # the run's own output settings, restarts included: a run whose first stage this is can
+    # start after it (first_stage_folder)
     name = f"prep_mu{mu:.6g}"
-    return spec.replace(name=name, sample=sample, stages=stages, output=output, compare_with=None,
+    return spec.replace(name=name, sample=sample, stages=stages, compare_with=None,
                         notes="lammps_triax.preparation compression")
 
 
@@ -283,7 +288,7 @@ def calibrate(spec: RunSpec, target_rd: Optional[float] = None, target_e0: Optio
         raise PreparationError(f"the DEM limits are not ordered: e_min {lim.e_min:.4f} (mu {lim.mu_dense}) ≥ "
                                f"e_max {lim.e_max:.4f} (mu {lim.mu_loose}); no relative density can be defined")
     span = lim.e_max - lim.e_min
-    p0 = spec.stages[0].p or spec.sample.p0
+    p0 = compress_pressure(spec)
     e_t = float(target_e0) if target_e0 is not None else float(void_ratio_at_rd(target_rd, lim.e_min, lim.e_max))
     tol_e = tol_rd * span
     f = {}
@@ -346,7 +351,7 @@ def shared_compressions(spec: RunSpec, mu_max: float = 0.51,
     """(μ, pressures) that every density calibration of this run's cloud needs, whatever its
     target: the two limit states at settings.p and the two ends of the μ range at p′0 (the order
     :func:`calibrate` asks for them; they can be computed in parallel beforehand)."""
-    p0 = spec.stages[0].p or spec.sample.p0
+    p0 = compress_pressure(spec)
     need = [(float(settings.mu_dense), [float(settings.p)]), (float(settings.mu_loose), [float(settings.p)]),
             (0.0, [float(p0)]), (_mu_point(mu_max), [float(p0)])]
     return [x for i, x in enumerate(need) if x not in need[:i]]
@@ -359,9 +364,7 @@ def first_stage_folder(spec: RunSpec, cache_dir=None) -> Optional[Path]:
     st = spec.stages[0] if spec.stages else None
     if spec.sample.mu_prep is None or not isinstance(st, Compress) or st.kind != "compress":
         return None
-    store = Store(spec, cache_dir)
-    p0 = float(st.p or spec.sample.p0)
-    folder = store.run_dir(float(spec.sample.mu_prep), [p0])
+    folder = Store(spec, cache_dir).run_dir(float(spec.sample.mu_prep), [compress_pressure(spec)])
     return folder if (folder / "run.json").exists() else None
 
 
