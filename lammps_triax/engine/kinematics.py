@@ -34,9 +34,12 @@ q at 1, 2, 5 % within 2.1 % (remap x 12–20 % low, remap v drained 14–25 % lo
 within 0.013 % (remap x 0.4 %, remap v 0.65–0.9 % off).
 
 This module holds the Python side: the driver's ``fix external`` callback computes F with the
-numpy expression :func:`affine_force` — the operations of the atom-style variables ``k_f*`` of
-the template in the same order, so the Python-driven run and the exported deck (which uses the
-variables) agree to the last bit (tests/test_export.py).
+operations of the atom-style variables ``k_f*`` of the template in the same order, so the
+Python-driven run and the exported deck (which uses the variables) agree to the last bit
+(tests/test_export.py).  :func:`affine_force` is that formula in numpy; the callback runs a
+numba-compiled loop of the same operations (:func:`compiled_kernel`, bit for bit the same:
+tests/test_kinematics_kernel.py) because at a few hundred particles numpy's per-call cost was a
+third of the step.
 """
 from __future__ import annotations
 
@@ -56,6 +59,8 @@ def affine_force(x, v, f, m, c, G, A, gamma, hdt, Gxz=0.0, Axz=0.0, out=None):
     ``x, v, f``: (n, 3); ``m``: (n,); ``c, G, A``: (3,); with a tilt the x component also gets
     A_xz (z − c_z) + G_xz v_z in the field part and − G_xz (z − c_z) in u.  Operation order is
     that of ``k_f*`` in templates/kinematics.j2 (LAMMPS evaluates its formulas left to right).
+    This numpy form is the reference; the callback uses :func:`compiled_kernel` where numba is
+    installed (the same operations per element, bit for bit: tests/test_kinematics_kernel.py).
     """
     m1 = m[:, None]
     d = x - c
@@ -76,10 +81,55 @@ def affine_force(x, v, f, m, c, G, A, gamma, hdt, Gxz=0.0, Axz=0.0, out=None):
     return out
 
 
+def _kernel_source(x, v, f, m, c, G, A, gamma, hdt, Gxz, Axz, tilt, out):
+    """:func:`affine_force` one element at a time (compiled by :func:`compiled_kernel`): the
+    same operations in the same order; numba does not contract a*b + c into an FMA or reorder
+    sums unless told to (no fastmath), so every result is the same double."""
+    for i in range(x.shape[0]):
+        mi = m[i]
+        for k in range(3):
+            d = x[i, k] - c[k]
+            if tilt and k == 0:
+                dz = x[i, 2] - c[2]
+                field = mi * ((((A[0] * d) + (Axz * dz)) + (G[0] * v[i, 0])) + (Gxz * v[i, 2]))
+                u = (v[i, 0] - G[0] * d) - Gxz * dz
+            else:
+                field = mi * (A[k] * d + G[k] * v[i, k])
+                u = v[i, k] - G[k] * d
+            w = f[i, k] * (u + (hdt * f[i, k]) / mi)
+            damp = gamma * f[i, k]
+            if not w >= 0.0:               # np.where(w >= 0, 1, -1): NaN takes −1 too
+                damp = damp * -1.0
+            out[i, k] = field - damp
+
+
+_KERNEL: list = []
+
+
+def compiled_kernel():
+    """The numba-compiled :func:`_kernel_source`, or None without numba (then numpy's
+    :func:`affine_force`: the same numbers, about ten times the cost at a few hundred particles).
+    Compiled once per process (cached on disk by numba), at the first stage that needs it."""
+    if not _KERNEL:
+        try:
+            import numba
+        except ImportError:
+            _KERNEL.append(None)
+        else:
+            _KERNEL.append(numba.njit(cache=True, nogil=True)(_kernel_source))
+    return _KERNEL[0]
+
+
 def _g(x: float) -> float:
     """The value a template writes for ``x`` (render._g: 12 significant digits)."""
     from .render import _g as fmt
     return float(fmt(x))
+
+
+_XFIX = ctypes.CFUNCTYPE(ctypes.POINTER(ctypes.c_double), ctypes.c_void_p, ctypes.c_char_p, ctypes.c_int,
+                         ctypes.c_int, ctypes.c_int, ctypes.c_int)
+_XATOM = ctypes.CFUNCTYPE(ctypes.c_void_p, ctypes.c_void_p, ctypes.c_char_p)
+_FREE = ctypes.CFUNCTYPE(None, ctypes.c_void_p)
 
 
 class AffineCallback:
@@ -111,13 +161,24 @@ class AffineCallback:
         self._hi = np.frombuffer((ctypes.c_double * 3).from_address(lib.lammps_extract_global(h, b"boxhi")))
         self._xz = ctypes.c_double.from_address(lib.lammps_extract_global(h, b"xz"))
         self._views: dict = {}
-        self._cfunc = lmp.FIX_EXTERNAL_CALLBACK_FUNC(self._raw)  # keep a reference: LAMMPS holds the pointer
-        lib.lammps_set_fix_external_callback(h, FIX_ID.encode(), self._cfunc, None)
+        self._kernel = compiled_kernel()
+        # private prototypes of the two library calls made every step: their own restype and
+        # argtypes (the lammps module resets those of lib.* between calls), no per-call set-up
+        self._xfix = _XFIX(("lammps_extract_fix", lib))
+        self._xatom = _XATOM(("lammps_extract_atom", lib))
+        self._free = _FREE(("lammps_free", lib))
+        self._rate_id = RATE_FIX.encode()
+        # the callback gets x and f as plain addresses (double**), not ctypes pointer objects (their
+        # casts cost more than the force arithmetic); so it is registered with its own prototype
+        proto = ctypes.CFUNCTYPE(None, ctypes.py_object, lmp.c_bigint, ctypes.c_int, ctypes.c_void_p,
+                                 ctypes.c_void_p, ctypes.c_void_p)
+        setter = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_char_p, proto, ctypes.py_object)(
+            ("lammps_set_fix_external_callback", lib))
+        self._cfunc = proto(self._raw)  # keep a reference: LAMMPS holds the pointer
+        setter(h, FIX_ID.encode(), self._cfunc, None)
 
     def _atom(self, name: bytes, n: int, cols: int):
-        lib = self._lib
-        lib.lammps_extract_atom.restype = ctypes.c_void_p
-        p = lib.lammps_extract_atom(self._h, name)
+        p = self._xatom(self._h, name)
         addr = ctypes.c_void_p.from_address(p).value if cols else p  # double** -> its data; double* as is
         return self._view(addr, n, cols)
 
@@ -132,57 +193,68 @@ class AffineCallback:
             self._views[key] = v
         return v
 
-    def _rate(self, i: int) -> float:
-        """Element i of fix kR's global vector (lammps_extract_fix allocates it: freed here)."""
-        lib = self._lib
-        lib.lammps_extract_fix.restype = ctypes.POINTER(ctypes.c_double)
-        p = lib.lammps_extract_fix(self._h, RATE_FIX.encode(), 0, 1, i, 0)  # global, vector
-        val = p[0]
-        lib.lammps_free(p)
-        return val
-
-    def _raw(self, _caller, step, nlocal, _tag, x_ptr, f_ptr):
+    def _raw(self, _caller, step, nlocal, _tag, x_pp, f_pp):
         t0 = time.perf_counter()
         try:
-            self._forces(step, nlocal, x_ptr, f_ptr)
+            self._forces(step, nlocal, x_pp, f_pp)
         except BaseException as exc:  # noqa: BLE001 - SIGTERM's Terminated arrives here too
             if self.error is None:
                 self.error = exc
         self.seconds += time.perf_counter() - t0
 
-    def _forces(self, step, nlocal, x_ptr, f_ptr):
+    def _forces(self, step, nlocal, x_pp, f_pp):
         n = int(nlocal)
         lo, hi = self._lo, self._hi
-        L = hi - lo
-        xz = self._xz.value if self.tilt else 0.0
+        lo0, lo1, lo2 = lo.tolist()
+        hi0, hi1, hi2 = hi.tolist()
+        L0, L1, L2 = hi0 - lo0, hi1 - lo1, hi2 - lo2
         dt = self.dt
         on = 1.0 if step > self.s0 else 0.0
         on2 = step > self.s0 + 1
-        R = [self._rate(i) for i in range(4 if self.tilt else 3)]
+        xfix, h, rid, free = self._xfix, self._h, self._rate_id, self._free
+        R = []
+        for i in range(4 if self.tilt else 3):   # fix kR's vector (lammps_extract_fix allocates each value)
+            p = xfix(h, rid, 0, 1, i, 0)
+            R.append(p[0])
+            free(p)
         # the field the particles carry: the rates they were given the step before (fix kP)
         P = self.prev if self.prev is not None else [0.0] * len(R)
         self.prev = R
-        # the template's equal-style variables k_G*, k_A*, k_c*; a reference v_name to one inside
-        # another formula reads it back as text with 15 digits (LAMMPS Variable::retrieve), so do we
-        G = _r15(np.array(P[:3]) / L) if on2 else np.zeros(3)
-        A = _r15(on * (np.array(R[:3]) / L - G) / dt - G * G)
+        # the template's equal-style variables k_G*, k_A*, k_c*, in Python floats (three values:
+        # numpy's per-call cost would exceed the arithmetic; IEEE results are the same); a reference
+        # v_name to one inside another formula reads it back as text with 15 digits (LAMMPS
+        # Variable::retrieve), so do we
+        if on2:
+            G0, G1, G2 = map(float, ("%.15g %.15g %.15g" % (P[0] / L0, P[1] / L1, P[2] / L2)).split())
+        else:
+            G0 = G1 = G2 = 0.0
+        A = list(map(float, ("%.15g %.15g %.15g" % (on * (R[0] / L0 - G0) / dt - G0 * G0,
+                                                    on * (R[1] / L1 - G1) / dt - G1 * G1,
+                                                    on * (R[2] / L2 - G2) / dt - G2 * G2)).split()))
         Gxz = Axz = 0.0
         if self.tilt:
-            Gxz = _r15((P[3] - G[0] * xz) / L[2]) if on2 else 0.0
-            Axz = _r15(on * (((R[3] - (R[0] / L[0]) * xz) / L[2]) - Gxz) / dt - Gxz * (G[0] + G[2]))
+            xz = self._xz.value
+            Gxz = _r15((P[3] - G0 * xz) / L2) if on2 else 0.0
+            Axz = _r15(on * (((R[3] - (R[0] / L0) * xz) / L2) - Gxz) / dt - Gxz * (G0 + G2))
         if self.c is None:  # fix deform keeps the centre of the box where it is
             self.c = _r15(0.5 * (lo + hi))
-        x = self._view(ctypes.cast(x_ptr[0], ctypes.c_void_p).value, n, 3)
-        out = self._view(ctypes.cast(f_ptr[0], ctypes.c_void_p).value, n, 3)
+        view = self._view
+        x = view(ctypes.c_void_p.from_address(x_pp).value, n, 3)
+        out = view(ctypes.c_void_p.from_address(f_pp).value, n, 3)
         v = self._atom(b"v", n, 3)
         f = self._atom(b"f", n, 3)
         m = self._atom(b"rmass", n, 0)
-        affine_force(x, v, f, m, self.c, G, A, self.gamma, self.hdt, Gxz, Axz, out=out)
+        G = np.array((G0, G1, G2))
+        if self._kernel is not None:
+            tilt = not (Gxz == 0.0 and Axz == 0.0)      # as affine_force branches
+            self._kernel(x, v, f, m, self.c, G, np.array(A), self.gamma, self.hdt, Gxz, Axz, tilt, out)
+        else:
+            affine_force(x, v, f, m, self.c, G, np.array(A), self.gamma, self.hdt, Gxz, Axz, out=out)
 
 
 def _r15(a):
     """A value as LAMMPS reads an equal-style variable back inside another formula ("%.15g")."""
-    if np.ndim(a) == 0:
+    if isinstance(a, float) or np.ndim(a) == 0:
         return float("%.15g" % a)
     return np.array([float("%.15g" % a[0]), float("%.15g" % a[1]), float("%.15g" % a[2])])
 
