@@ -60,7 +60,7 @@ def main() -> None:
     if kernel is None:
         raise SystemExit("numba is not installed: nothing to compare")
     z = np.zeros((2, 3))
-    kernel(z, z, z, np.ones(2), np.zeros(3), np.zeros(3), np.zeros(3), 0.2, 1e-6, 0.0, 0.0, False, z.copy())  # compile
+    kernel(z, z, z, np.ones(2), np.zeros(3), np.zeros(3), np.zeros(3), 0.2, 1e-6, 0.0, 0.0, z.copy())  # compile
     res = {"uptime_before": subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip(), "cases": {}}
     with tempfile.TemporaryDirectory() as tmp:
         for n in a.n:
@@ -71,7 +71,7 @@ def main() -> None:
                     t[name].append(_one(spec, Path(tmp) / f"{n}_{name}", k))
             same = filecmp.cmp(Path(tmp) / f"{n}_numpy" / "history.csv", Path(tmp) / f"{n}_numba" / "history.csv",
                                shallow=False)
-            case = {"steps_identical_history": same}
+            case = {"identical_history": same}
             for name, v in t.items():
                 case[name] = {"step_us": [round(s, 1) for s, _ in v], "callback_us": [round(c, 1) for _, c in v],
                               "step_us_median": statistics.median(s for s, _ in v),

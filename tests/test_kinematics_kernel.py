@@ -53,7 +53,7 @@ def test_compiled_kernel_equals_numpy_bit_for_bit(tilt, edges):
         ref = K.affine_force(*args)
         out = np.full((n, 3), 123.0)
         x, v, f, m, c, G, A, gamma, hdt, Gxz, Axz = args
-        kernel(x, v, f, m, c, G, A, gamma, hdt, Gxz, Axz, not (Gxz == 0.0 and Axz == 0.0), out)
+        kernel(x, v, f, m, c, G, A, gamma, hdt, Gxz, Axz, out)
         assert same_doubles(out, ref), f"n = {n}: {np.argwhere(_bits(out) != _bits(ref))[:5]}"
 
 

@@ -81,10 +81,11 @@ def affine_force(x, v, f, m, c, G, A, gamma, hdt, Gxz=0.0, Axz=0.0, out=None):
     return out
 
 
-def _kernel_source(x, v, f, m, c, G, A, gamma, hdt, Gxz, Axz, tilt, out):
+def _kernel_source(x, v, f, m, c, G, A, gamma, hdt, Gxz, Axz, out):
     """:func:`affine_force` one element at a time (compiled by :func:`compiled_kernel`): the
     same operations in the same order; numba does not contract a*b + c into an FMA or reorder
     sums unless told to (no fastmath), so every result is the same double."""
+    tilt = not (Gxz == 0.0 and Axz == 0.0)       # affine_force's branch
     for i in range(x.shape[0]):
         mi = m[i]
         for k in range(3):
@@ -155,7 +156,7 @@ class AffineCallback:
         # direct views of the box (members of LAMMPS' Domain: fixed addresses) and a cache of
         # numpy views of the per-atom arrays (re-made when LAMMPS reallocates them)
         lib, h = lmp.lib, lmp.lmp
-        self._lib, self._h = lib, h
+        self._h = h
         lib.lammps_extract_global.restype = ctypes.c_void_p
         self._lo = np.frombuffer((ctypes.c_double * 3).from_address(lib.lammps_extract_global(h, b"boxlo")))
         self._hi = np.frombuffer((ctypes.c_double * 3).from_address(lib.lammps_extract_global(h, b"boxhi")))
@@ -224,13 +225,9 @@ class AffineCallback:
         # numpy's per-call cost would exceed the arithmetic; IEEE results are the same); a reference
         # v_name to one inside another formula reads it back as text with 15 digits (LAMMPS
         # Variable::retrieve), so do we
-        if on2:
-            G0, G1, G2 = map(float, ("%.15g %.15g %.15g" % (P[0] / L0, P[1] / L1, P[2] / L2)).split())
-        else:
-            G0 = G1 = G2 = 0.0
-        A = list(map(float, ("%.15g %.15g %.15g" % (on * (R[0] / L0 - G0) / dt - G0 * G0,
-                                                    on * (R[1] / L1 - G1) / dt - G1 * G1,
-                                                    on * (R[2] / L2 - G2) / dt - G2 * G2)).split()))
+        G0, G1, G2 = _r15_3(P[0] / L0, P[1] / L1, P[2] / L2) if on2 else (0.0, 0.0, 0.0)
+        A = _r15_3(on * (R[0] / L0 - G0) / dt - G0 * G0, on * (R[1] / L1 - G1) / dt - G1 * G1,
+                   on * (R[2] / L2 - G2) / dt - G2 * G2)
         Gxz = Axz = 0.0
         if self.tilt:
             xz = self._xz.value
@@ -246,8 +243,7 @@ class AffineCallback:
         m = self._atom(b"rmass", n, 0)
         G = np.array((G0, G1, G2))
         if self._kernel is not None:
-            tilt = not (Gxz == 0.0 and Axz == 0.0)      # as affine_force branches
-            self._kernel(x, v, f, m, self.c, G, np.array(A), self.gamma, self.hdt, Gxz, Axz, tilt, out)
+            self._kernel(x, v, f, m, self.c, G, np.array(A), self.gamma, self.hdt, Gxz, Axz, out)
         else:
             affine_force(x, v, f, m, self.c, G, np.array(A), self.gamma, self.hdt, Gxz, Axz, out=out)
 
@@ -256,7 +252,12 @@ def _r15(a):
     """A value as LAMMPS reads an equal-style variable back inside another formula ("%.15g")."""
     if isinstance(a, float) or np.ndim(a) == 0:
         return float("%.15g" % a)
-    return np.array([float("%.15g" % a[0]), float("%.15g" % a[1]), float("%.15g" % a[2])])
+    return np.array(_r15_3(a[0], a[1], a[2]))
+
+
+def _r15_3(a: float, b: float, c: float) -> list:
+    """:func:`_r15` of three values with one formatting call (the callback does this every step)."""
+    return [float(t) for t in ("%.15g %.15g %.15g" % (a, b, c)).split()]
 
 
 def _lammps():
