@@ -71,13 +71,44 @@ def _complete(spec: RunSpec, folder: Path) -> bool:
     return rec.get("status") == "complete" and same and (folder / "history.csv").exists()
 
 
-def _run_one(spec: RunSpec, folder: Path) -> tuple[str, float, str]:
+def _sources(todo: dict, out: Path) -> dict:
+    """{folder to do: a complete run in ``out`` that ends stage 1 as it would}: the same
+    ``first_stage_key`` in run.json (``engine.runner.first_stage_key``; e.g. runs that differ only
+    in the shearing friction, which is set after the compression).  The run then starts from that
+    run's stage-1 restart (``run_spec(first_stage_from=...)`` checks the match again, command for
+    command), bit for bit the run it would have been."""
+    from .engine.plan import build_plan
+    from .engine.runner import first_stage_key
+    have = {}
+    for path in sorted(out.glob("*/run.json")):
+        if path.parent in todo:
+            continue
+        try:
+            rec = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+        if rec.get("status") == "complete" and rec.get("first_stage_key"):
+            have.setdefault(rec["first_stage_key"], path.parent)
+    found = {}
+    for folder, spec in (todo.items() if have else ()):
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                key = first_stage_key(build_plan(spec))
+        except Exception:  # noqa: BLE001 - no source: the run reports its own error
+            continue
+        if key in have:
+            found[folder] = have[key]
+    return found
+
+
+def _run_one(spec: RunSpec, folder: Path, source: Optional[Path] = None) -> tuple[str, float, str]:
     from .engine.runner import run_spec
     t0 = time.perf_counter()
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            rec = run_spec(spec, folder, force=True, progress=False)
+            rec = run_spec(spec, folder, force=True, progress=False, first_stage_from=source)
         return rec.get("status", "failed"), time.perf_counter() - t0, rec.get("reason") or ""
     except Exception as exc:  # noqa: BLE001 - a sweep reports and goes on
         return "failed", time.perf_counter() - t0, f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}"
@@ -114,7 +145,8 @@ atexit.register(shutdown)
 def run_specs(specs: Sequence[RunSpec], out, jobs: int = 2, reuse: bool = True) -> list[SweepResult]:
     """Run every spec (``jobs`` at a time; 1: in this process) and return the results in order.
 
-    Complete runs of the same spec found in ``out`` are reused unless ``reuse`` is False.
+    Complete runs of the same spec found in ``out`` are reused unless ``reuse`` is False, and a
+    run whose first stage a complete run in ``out`` has computed starts after it (:func:`_sources`).
     Two specs with the same name and content share one folder and run once.
     """
     out = Path(out)
@@ -129,12 +161,13 @@ def run_specs(specs: Sequence[RunSpec], out, jobs: int = 2, reuse: bool = True) 
             results[folder] = SweepResult(spec, folder, "reused")
         else:
             todo[folder] = spec
+    sources = _sources(todo, out) if todo and reuse else {}
     if jobs <= 1 or len(todo) <= 1:
         for folder, spec in todo.items():
-            results[folder] = SweepResult(spec, folder, *_run_one(spec, folder))
+            results[folder] = SweepResult(spec, folder, *_run_one(spec, folder, sources.get(folder)))
     elif todo:
         ex = _pool(jobs)
-        futs = {ex.submit(_run_one, spec, folder): folder for folder, spec in todo.items()}
+        futs = {ex.submit(_run_one, spec, folder, sources.get(folder)): folder for folder, spec in todo.items()}
         for fut in cf.as_completed(futs):
             folder = futs[fut]
             try:

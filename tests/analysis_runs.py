@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from conftest import small_spec
+from conftest import fast_compress, small_spec
 
 EVERY = 500          # history_every = dump_every
 RATE = 0.5           # 1/s
@@ -23,9 +23,9 @@ def time_step() -> float:
 
 
 def spec(kind: str):
-    from lammps_triax.specs import Compress, Cyclic, Drained, Equilibrate, Numerics, Output, Sample, Undrained
+    from lammps_triax.specs import Cyclic, Drained, Equilibrate, Numerics, Output, Sample, Undrained
     out = Output(history_every=EVERY, dump_every=EVERY)
-    prep = (Compress(), Equilibrate())
+    prep = (fast_compress(), Equilibrate())
     if kind in ("drained", "undrained"):
         cls = Drained if kind == "drained" else Undrained
         st = cls(rate=RATE, eps_a_end=10 * EVERY * RATE * time_step())   # 10 history intervals
@@ -37,8 +37,11 @@ def spec(kind: str):
         return small_spec(kind, n=N, mu_prep=0.3, output=out,
                           stages=prep + (Cyclic(q_amp=30e3, rate=RATE, max_cycles=4),))
     if kind == "walls":
-        return small_spec(kind, n=N, output=out, sample=Sample(n=N, boundary="walls", mu_prep=0.3),
-                          stages=(Compress(), Drained(rate=RATE, eps_a_end=0.01)))
+        # rows and dumps every 125 steps: the fast compression is 9,000 steps, and the test wants
+        # 100 frames, half of them with particles in the inner box
+        return small_spec(kind, n=N, output=Output(history_every=125, dump_every=125),
+                          sample=Sample(n=N, boundary="walls", mu_prep=0.3),
+                          stages=(fast_compress(), Drained(rate=RATE, eps_a_end=0.01)))
     raise KeyError(kind)
 
 

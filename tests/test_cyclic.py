@@ -12,11 +12,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from conftest import small_spec
+from conftest import fast_compress, small_spec
 from lammps_triax.engine.driver import RunFailed
 from lammps_triax.engine.runner import run_spec
 from lammps_triax.history import read_history
-from lammps_triax.specs import Compress, Cyclic, Equilibrate, Output
+from lammps_triax.specs import Cyclic, Equilibrate, Output
 
 #: with the default (affine) cell kinematics the loose 250-sphere sample liquefies in about 5
 #: cycles at 40 kPa (with remap x already at 30 kPa)
@@ -27,7 +27,7 @@ LOOSE = 0.51
 def cyclic_spec(name, **kw):
     st = dict(rate=0.2, q_amp=Q_AMP, max_cycles=10, halt_every=10) | kw
     return small_spec(name, n=250, mu_prep=LOOSE, output=Output(history_every=200),
-                      stages=(Compress(), Equilibrate(), Cyclic(**st)))
+                      stages=(fast_compress(), Equilibrate(), Cyclic(**st)))
 
 
 @pytest.fixture(scope="module")

@@ -97,6 +97,8 @@ def test_cli_run_writes_run_folder(tmp_path):
         mu_prep = 0.3
         [[stages]]
         kind = "compress"
+        gain = 8.0
+        max_rate = 8.0
         [[stages]]
         kind = "drained"
         rate = 0.5

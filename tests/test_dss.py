@@ -11,19 +11,19 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from conftest import small_spec
+from conftest import fast_compress, small_spec
 from lammps_triax.engine.runner import run_spec
 from lammps_triax.history import read_history
-from lammps_triax.specs import DSS, Compress, Equilibrate, Numerics, Output
+from lammps_triax.specs import DSS, Equilibrate, Numerics, Output
 
-TAU_AMP = 20e3
+TAU_AMP = 15e3   # Pa; the fast-compressed sample (conftest.fast_compress) holds it for two cycles, 20e3 not
 
 
 def dss_spec(name, **kw):
     st = dict(rate=0.1, tau_amp=TAU_AMP, max_cycles=2) | kw
     # the stress-controlled vertical side uses fix deform/pressure, which needs remap x
     return small_spec(name, n=250, mu_prep=0.3, output=Output(history_every=200),
-                      stages=(Compress(), Equilibrate(), DSS(**st)), numerics=Numerics(remap="x"))
+                      stages=(fast_compress(), Equilibrate(), DSS(**st)), numerics=Numerics(remap="x"))
 
 
 @pytest.fixture(scope="module")

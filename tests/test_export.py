@@ -21,6 +21,8 @@ mu_prep = 0.3
 history_every = 500
 [[stages]]
 kind = "compress"
+gain = 8.0                     # the suite's fast compression (conftest.fast_compress)
+max_rate = 8.0
 [[stages]]
 kind = "equilibrate"
 [[stages]]

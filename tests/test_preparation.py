@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from lammps_triax import preparation as prep
-from lammps_triax.specs import Compress, Output, RunSpec, Sample
+from lammps_triax.specs import Output, RunSpec, Sample
 from lammps_triax.subvolume import (slab_fraction, slab_product_volume, sphere_box_volume, sphere_box_volume_one,
                                     sphere_volume, void_ratio_in_box)
+from conftest import fast_compress
 
 # -- exact sphere volume inside a box -------------------------------------------------------------
 
@@ -143,11 +144,13 @@ def test_cache_key_ignores_name_and_density_but_not_the_sample():
 
 N = 200
 BASE = dict(n=N, p0=100e3)
+#: the compress stage of spec_for, as a program writes it (the programs here share its cache)
+FAST_TOML = "\n        ".join(f"{k} = {v!r}" for k, v in (("gain", fast_compress().gain), ("max_rate", fast_compress().max_rate)))
 
 
 def spec_for(boundary, **sample):
     return RunSpec(name=f"lim_{boundary}", sample=Sample(boundary=boundary, **{**BASE, **sample}),
-                   stages=(Compress(),), output=Output(history_every=500))
+                   stages=(fast_compress(),), output=Output(history_every=500))
 
 
 @pytest.fixture(scope="module")
@@ -192,6 +195,7 @@ def rd_program(tmp_path, cache, name: str, rd: float):
         history_every = 500
         [[stages]]
         kind = "compress"
+        {FAST_TOML}
     """))
     out = tmp_path / "out"
     out.mkdir()
@@ -265,9 +269,22 @@ def test_first_stage_from_another_compression_is_not_used(limits_both, cache):
                   spec_for("periodic", mu_prep=0.0)):
         src, why = first_stage_source(build_plan(other), dense)
         assert src is None and "another first stage" in why
-    curve = prep.Store(spec_for("periodic"), cache).run_dir(0.0, [100e3, 150e3])   # two stages
-    src, why = first_stage_source(build_plan(spec_for("periodic", mu_prep=0.0)), curve)
-    assert src is None and "one stage" in why
+    # a compression curve (two stages) starts with the same compression: taken, its stage 1 only
+    curve = prep.Store(spec_for("periodic"), cache).run_dir(0.0, [100e3, 150e3])
+    plan = build_plan(spec_for("periodic", mu_prep=0.0))
+    src, why = first_stage_source(plan, curve)
+    rec = json.loads((curve / "run.json").read_text())
+    assert src == rec["stages"][0] and len(rec["stages"]) == 2 and rec["stage1_sizes"]["history.csv"] < (
+        curve / "history.csv").stat().st_size
+    # ... but not without the sizes of its files after stage 1 (what to copy of them)
+    rec.pop("stage1_sizes")
+    nosizes = curve.parent / "nosizes"
+    nosizes.mkdir(exist_ok=True)
+    (nosizes / "run.json").write_text(json.dumps(rec))
+    for name in ("cloud.data", "stage1_compress.restart"):
+        (nosizes / name).write_bytes((curve / name).read_bytes())
+    src, why = first_stage_source(plan, nosizes)
+    assert src is None and "sizes" in why
 
 
 @pytest.mark.parametrize("jobs", ["1", "2"])
@@ -296,6 +313,7 @@ def test_limits_command_writes_table_and_figure(limits_both, cache, tmp_path, ca
         history_every = 500
         [[stages]]
         kind = "compress"
+        {FAST_TOML}
     """))
     assert main(["limits", str(prog), "--curve", "100e3", "150e3", "--out", str(out), "--cache", str(cache)]) == 0
     import pandas as pd

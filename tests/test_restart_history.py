@@ -13,9 +13,9 @@ from lammps_triax._mpi import lammps_module
 from lammps_triax.engine.driver import LammpsSession
 from lammps_triax.engine.plan import build_plan
 from lammps_triax.engine.runner import continue_from_restart
-from lammps_triax.specs import Compress, Drained
+from lammps_triax.specs import Drained
 
-from conftest import small_spec
+from conftest import fast_compress, small_spec
 
 
 def contact_state(lmp) -> dict:
@@ -66,7 +66,7 @@ def before_after(tmp_path_factory):
     pair->single(), which is not free of side effects), so their trajectories must agree bit by bit.
     """
     folder = tmp_path_factory.mktemp("restart")
-    plan = build_plan(small_spec(n=200, mu_prep=0.3, stages=(Compress(), Drained(rate=0.5, eps_a_end=0.01))))
+    plan = build_plan(small_spec(n=200, mu_prep=0.3, stages=(fast_compress(), Drained(rate=0.5, eps_a_end=0.01))))
     out = {}
     s = LammpsSession(plan, folder)
     s.setup()
@@ -109,7 +109,7 @@ def test_stage_that_opens_with_a_stress_runs_after_a_restart(tmp_path_factory, b
     initialised first (continue_from_restart primes them with 'run 0'), else LAMMPS refuses."""
     from lammps_triax.specs import Undrained
     folder = next(p for p in tmp_path_factory.getbasetemp().glob("restart*") if (p / "stage2_drained.restart").exists())
-    plan = build_plan(small_spec(n=200, mu_prep=0.3, stages=(Compress(), Drained(rate=0.5, eps_a_end=0.01),
+    plan = build_plan(small_spec(n=200, mu_prep=0.3, stages=(fast_compress(), Drained(rate=0.5, eps_a_end=0.01),
                                                              Undrained(rate=0.5, eps_a_end=0.002))))
     s = LammpsSession(plan, folder, log_name="log.undrained.lammps")
     continue_from_restart(s, "stage2_drained.restart", after_stage=2)

@@ -29,6 +29,8 @@ PROGRAM = textwrap.dedent("""
     history_every = 500
     [[stages]]
     kind = "compress"
+    gain = 8.0                    # the suite's fast compression (conftest.fast_compress)
+    max_rate = 8.0
     [[stages]]
     kind = "equilibrate"          # changes the friction: the resumed stage must get 0.34, not mu_prep
     [[stages]]

@@ -72,11 +72,10 @@ def test_even_ids_keep_rolling_moment():
 def test_packing_stays_at_rest_after_compression_and_restart(tmp_path):
     """Conservation check: a compressed packing in a fixed cell keeps its stress (no energy pumped in),
     also after the stage's restart file was written and when it is read back."""
-    from conftest import small_spec
+    from conftest import fast_compress, small_spec
     from lammps_triax.engine.driver import LammpsSession
     from lammps_triax.engine.plan import build_plan
-    from lammps_triax.specs import Compress
-    plan = build_plan(small_spec(n=300, mu_prep=0.3, stages=(Compress(),)))
+    plan = build_plan(small_spec(n=300, mu_prep=0.3, stages=(fast_compress(),)))
     S = LammpsSession(plan, tmp_path)
     S.setup()
     S.run_stage(plan.stages[0])

@@ -9,12 +9,12 @@ a dense one dilates (p′ rises, Δu < 0).
 import numpy as np
 import pytest
 
-from conftest import small_spec
+from conftest import fast_compress, small_spec
 from lammps_triax.engine.plan import build_plan
 from lammps_triax.engine.runner import run_spec
 from lammps_triax.history import read_history
 from lammps_triax.invariants import excess_pore_pressure
-from lammps_triax.specs import Compress, Equilibrate, Numerics, Undrained
+from lammps_triax.specs import Equilibrate, Numerics, Undrained
 from lammps_triax.validation import SpecError
 
 RATE = 0.5
@@ -34,7 +34,7 @@ def runs(tmp_path_factory):
     out = {}
     for name, (mu, lateral, remap, eps) in CASES.items():
         spec = small_spec(name, n=250, mu_prep=mu, numerics=Numerics(remap=remap),
-                          stages=(Compress(), Equilibrate(), Undrained(rate=RATE, eps_a_end=eps, lateral=lateral)))
+                          stages=(fast_compress(), Equilibrate(), Undrained(rate=RATE, eps_a_end=eps, lateral=lateral)))
         run_spec(spec, base / name, progress=False)
         h = read_history(base / name)
         out[name] = h[h.stage == "undrained"].reset_index(drop=True)
@@ -106,7 +106,7 @@ def test_equal_stress_holds_sigma2_equal_sigma3(runs):
 
 def test_equal_stress_needs_remap_x():
     spec = small_spec("r", numerics=Numerics(remap="v"),
-                      stages=(Compress(), Undrained(lateral="equal_stress")))
+                      stages=(fast_compress(), Undrained(lateral="equal_stress")))
     with pytest.raises(SpecError, match="remap"):
         build_plan(spec)
 
@@ -117,7 +117,7 @@ def test_remap_v_gets_the_affine_velocity_field(runs, tmp_path):
     from lammps_triax.engine.render import render_stage_begin, render_stage_end
     for remap, n_ramps in (("x", 0), ("v", 3)):
         plan = build_plan(small_spec("r", numerics=Numerics(remap=remap),
-                                     stages=(Compress(), Undrained(rate=RATE))))
+                                     stages=(fast_compress(), Undrained(rate=RATE))))
         text = render_stage_begin(plan.stages[1], plan.context())
         (load,) = [ln for ln in text.splitlines() if ln.startswith("fix load")]
         assert " volume" not in load and f"remap {remap}" in load

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from lammps_triax.history import read_history
-from lammps_triax.specs import Compress, Cyclic, DSS, Drained, Equilibrate, Sample, Undrained, Walls
+from lammps_triax.specs import Cyclic, DSS, Drained, Equilibrate, Sample, Undrained, Walls
 from lammps_triax.validation import SpecError
 
-from conftest import small_spec
+from conftest import fast_compress, small_spec
 
 P0 = 200e3
 
@@ -26,11 +26,11 @@ def wall_runs(tmp_path_factory):
     base = tmp_path_factory.mktemp("walls")
     specs = {
         "drained": small_spec("wd", sample=walls_sample(mu_prep=0.2),
-                              stages=(Compress(), Equilibrate(), Drained(rate=0.5, eps_a_end=0.03))),
+                              stages=(fast_compress(), Equilibrate(), Drained(rate=0.5, eps_a_end=0.03))),
         "undrained": small_spec("wu", sample=walls_sample(mu_prep=0.1),
-                                stages=(Compress(), Undrained(rate=0.5, eps_a_end=0.02, lateral="equal_stress"))),
+                                stages=(fast_compress(), Undrained(rate=0.5, eps_a_end=0.02, lateral="equal_stress"))),
         "cyclic": small_spec("wc", sample=walls_sample(mu_prep=0.1),
-                             stages=(Compress(), Cyclic(q_amp=40e3, rate=0.5, max_cycles=1))),
+                             stages=(fast_compress(), Cyclic(q_amp=40e3, rate=0.5, max_cycles=1))),
     }
     for k, spec in specs.items():
         run_spec(spec, base / k, progress=False)
@@ -123,7 +123,7 @@ def compressed_session(tmp_path_factory):
     from lammps_triax.engine.driver import LammpsSession
     from lammps_triax.engine.plan import build_plan
     folder = tmp_path_factory.mktemp("wall_session")
-    spec = small_spec("ws", sample=walls_sample(mu_prep=0.2), stages=(Compress(),))
+    spec = small_spec("ws", sample=walls_sample(mu_prep=0.2), stages=(fast_compress(),))
     plan = build_plan(spec)
     s = LammpsSession(plan, folder)
     s.setup()
@@ -203,7 +203,7 @@ def test_restart_puts_the_walls_back(compressed_session):
 
 
 def test_walls_refuse_simple_shear_and_settings_out_of_range():
-    spec = small_spec("x", sample=walls_sample(), stages=(Compress(), DSS()))
+    spec = small_spec("x", sample=walls_sample(), stages=(fast_compress(), DSS()))
     from lammps_triax.engine.plan import build_plan
     with pytest.raises(SpecError, match="periodic"):
         build_plan(spec)
@@ -217,7 +217,7 @@ def test_wall_plan_logs_gain_and_speed_cap():
     from lammps_triax.contact import wall_normal_stiffness
     from lammps_triax.engine.plan import build_plan
     spec = small_spec("g", sample=walls_sample(gain=30.0, max_velocity=0.02),
-                      stages=(Compress(), Drained(rate=0.5, eps_a_end=0.01)))
+                      stages=(fast_compress(), Drained(rate=0.5, eps_a_end=0.01)))
     plan = build_plan(spec)
     for st in plan.stages:
         assert st.params["gain"] == 30.0 and st.params["max_velocity"] == 0.02

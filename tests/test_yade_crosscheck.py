@@ -30,6 +30,7 @@ from lammps_triax._mpi import lammps_module
 from lammps_triax.contact import all_pairs
 from lammps_triax.engine.render import environment
 from lammps_triax.yade import compare, harness, mapping
+from conftest import fast_compress
 
 YADE = shutil.which("yade")
 needs_yade = pytest.mark.skipif(YADE is None, reason="yade executable not found (apt-get install -y yade)")
@@ -285,9 +286,9 @@ def test_export_signs_two_spheres(tmp_path):
 
 
 def _packing_spec(boundary: str):
-    from lammps_triax.specs import Compress, Drained, Equilibrate, Output, RunSpec, Sample, Undrained
+    from lammps_triax.specs import Drained, Equilibrate, Output, RunSpec, Sample, Undrained
     return RunSpec(name=f"yc_{boundary}", sample=Sample(n=250, mu_prep=0.3, seed=1, boundary=boundary),
-                   stages=(Compress(), Equilibrate(), Drained(rate=0.5, eps_a_end=0.01),
+                   stages=(fast_compress(), Equilibrate(), Drained(rate=0.5, eps_a_end=0.01),
                            Undrained(rate=0.5, eps_a_end=0.01)), output=Output(history_every=500))
 
 

@@ -298,12 +298,24 @@ def _first_stage_text(plan: RunPlan) -> list:
             _commands(render_save_stage(st, ctx)), st.budget, st.chunk, plan.dt]
 
 
+def first_stage_key(plan: RunPlan) -> str:
+    """Hash of what decides a run's state at the end of stage 1 (:func:`_first_stage_text` and
+    cloud.data without its title line): runs with the same key end stage 1 bit for bit alike.
+    run.json records it, so that a sweep finds a complete run to start another from."""
+    import hashlib
+    import json
+    text = json.dumps([_first_stage_text(plan), cloud_data_text(plan).split("\n", 1)[1]], default=str)
+    return hashlib.sha1(text.encode()).hexdigest()[:16]
+
+
 def first_stage_source(plan: RunPlan, source) -> tuple[Optional[dict], str]:
-    """(stage-1 record, "") if the complete run in ``source`` is of one stage, exactly this plan's
-    first stage (same commands apart from comments, same cloud.data, same budget, chunks and time step) and
+    """(stage-1 record, "") if the complete run in ``source`` has exactly this plan's first stage
+    (same commands apart from comments, same cloud.data, same budget, chunks and time step) and
     kept its restart; else (None, why not).  Such a run ends stage 1 in the same state, bit for
     bit (serial runs are deterministic; a continued run equals an uninterrupted one,
-    tests/test_resume.py), so :func:`run_spec` may start from it."""
+    tests/test_resume.py), so :func:`run_spec` may start from it.  A source of several stages
+    must have recorded the sizes of its files at the end of stage 1 (run.json's
+    ``stage1_sizes``): what is copied of it is what a run of stage 1 alone would have written."""
     from ..specs import run_spec_from_dict
     source = Path(source)
     import warnings
@@ -315,8 +327,10 @@ def first_stage_source(plan: RunPlan, source) -> tuple[Optional[dict], str]:
     except Exception as exc:  # noqa: BLE001 - no usable source: the run computes stage 1 itself
         return None, f"no usable run in {source} ({type(exc).__name__}: {exc})"
     stages = rec.get("stages") or []
-    if rec.get("status") != "complete" or len(stages) != 1 or not stages[0].get("complete"):
-        return None, f"{source} holds no complete run of one stage"
+    if rec.get("status") != "complete" or not stages or not stages[0].get("complete"):
+        return None, f"{source} holds no complete run"
+    if len(stages) > 1 and not rec.get("stage1_sizes"):
+        return None, f"{source} ran several stages and did not record its files' sizes after stage 1"
     if not plan.spec.output.restart_each_stage or not (source / stages[0]["restart"]).exists():
         return None, "no restart after stage 1"
     try:
@@ -328,15 +342,36 @@ def first_stage_source(plan: RunPlan, source) -> tuple[Optional[dict], str]:
     return stages[0], ""
 
 
-def _start_from_source(folder: Path, plan: RunPlan, source: Path) -> None:
-    """Copy what stage 1 of the run in ``source`` wrote (history, inputs, log, restart, dumps)."""
+def _start_from_source(folder: Path, plan: RunPlan, source: Path) -> dict:
+    """Copy what stage 1 of the run in ``source`` wrote (history, inputs, log, restart, dumps): of
+    the files every stage appends to, the bytes they held at the end of stage 1 (the source's
+    ``stage1_sizes``; whole files from a source without them, of one stage).  Returns the sizes
+    of the copies."""
     import shutil
     label = plan.stages[0].label
-    names = ["history.csv", "input.lmp", "log.lammps"] + [p.name for p in source.iterdir() if
-                                                          p.name.startswith((f"dump.1_{label}.", f"stage1_{label}"))]
-    for name in names:
-        if (source / name).exists():
+    sizes = read_json(source / "run.json").get("stage1_sizes") or {}
+    for name in APPENDED:
+        if not (source / name).exists():
+            continue
+        if name in sizes:
+            with open(source / name, "rb") as f:
+                (folder / name).write_bytes(f.read(sizes[name]))
+        else:
             shutil.copyfile(source / name, folder / name)
+    for p in source.iterdir():
+        if p.name.startswith((f"dump.1_{label}.", f"stage1_{label}")):
+            shutil.copyfile(p, folder / p.name)
+    return {name: (folder / name).stat().st_size for name in APPENDED if (folder / name).exists()}
+
+
+#: the files of a run folder that every stage appends to
+APPENDED = ("history.csv", "input.lmp", "log.lammps")
+
+
+def _sizes(session: LammpsSession, folder: Path) -> dict:
+    """Sizes (bytes) of the :data:`APPENDED` files now (LAMMPS' log flushed first)."""
+    session.lmp.flush_buffers()
+    return {name: (folder / name).stat().st_size for name in APPENDED if (folder / name).exists()}
 
 
 def run_spec(spec: RunSpec, folder, force: bool = False, resume: bool = False, progress: bool = True,
@@ -371,6 +406,7 @@ def run_spec(spec: RunSpec, folder, force: bool = False, resume: bool = False, p
                 _clean(folder)
             record = {"name": spec.name, "status": "running", "reason": None, "started": now,
                       "spec": spec.to_dict(), "seed": spec.sample.seed, "plan": plan_record(plan),
+                      "first_stage_key": first_stage_key(plan),
                       "mpi_ranks": nranks, "stages": [], "resumes": []}
         else:
             record = dict(previous, status="running", reason=None, stages=done_stages)
@@ -382,7 +418,7 @@ def run_spec(spec: RunSpec, folder, force: bool = False, resume: bool = False, p
         if source is not None:   # stage 1 is the calibration's compression: start after it
             if rank == 0:
                 write_cloud_data(folder / "cloud.data", plan)
-                _start_from_source(folder, plan, Path(first_stage_from))
+                record["stage1_sizes"] = _start_from_source(folder, plan, Path(first_stage_from))
             record["first_stage_from"] = {"folder": str(first_stage_from), "used": True, "wall_s": source.get("wall_s")}
             start_stage, done_stages = 2, [source]
             record["stages"] = list(done_stages)
@@ -412,6 +448,8 @@ def run_spec(spec: RunSpec, folder, force: bool = False, resume: bool = False, p
                                          "steps": res.steps, "end_step": session.step(), "wall_s": res.wall_s,
                                          "complete": True, "restart": f"stage{stage.index}_{stage.label}.restart",
                                          **res.state})
+                if stage.index == 1 and rank == 0:   # what a run that starts from this one copies
+                    record["stage1_sizes"] = _sizes(session, folder)
                 write()
             record["status"] = "complete"
         except BaseException as exc:

@@ -1,0 +1,47 @@
+"""lammps_triax.sweep: a run whose first stage a complete run of the sweep's folder has computed
+starts after it, and ends bit for bit where the same run computed alone ends."""
+import dataclasses
+import json
+
+from conftest import fast_compress, small_spec
+from lammps_triax.engine.runner import run_spec
+from lammps_triax.specs import Drained, Equilibrate, Output
+from lammps_triax.sweep import run_folder, run_specs
+
+
+def _spec(name, **material):
+    spec = small_spec(name, n=150, mu_prep=0.3, output=Output(history_every=200),
+                      stages=(fast_compress(), Equilibrate(), Drained(rate=0.5, eps_a_end=0.01)))
+    return spec.replace(material=dataclasses.replace(spec.material, **material)) if material else spec
+
+
+def test_run_with_the_same_first_stage_starts_after_it(tmp_path):
+    out = tmp_path / "runs"
+    base = _spec("base")
+    (b,) = run_specs([base], out, jobs=1)
+    assert b.status == "complete"
+    # the shearing friction is set after the compression (equilibrate stage): same first stage;
+    # the contact stiffness changes the compression: computed from the cloud
+    rough, stiff = _spec("rough", friction=0.5), _spec("stiff", Ec=400e6)
+    res = run_specs([rough, stiff], out, jobs=1)
+    assert [r.status for r in res] == ["complete", "complete"]
+    rec = json.loads((res[0].folder / "run.json").read_text())
+    assert rec["first_stage_from"] == {"folder": str(b.folder), "used": True,
+                                       "wall_s": json.loads((b.folder / "run.json").read_text())["stages"][0]["wall_s"]}
+    assert "first_stage_from" not in json.loads((res[1].folder / "run.json").read_text())
+    # independent: the same spec run alone, from its cloud
+    alone = tmp_path / "alone"
+    run_spec(rough, alone, progress=False)
+    assert (res[0].folder / "history.csv").read_bytes() == (alone / "history.csv").read_bytes()
+    assert json.loads((alone / "run.json").read_text())["stages"][1:] != []
+    # what was copied of the three-stage source is its stage 1: one title line per stage, and
+    # the source's own equilibrate (with its friction 0.34) is not in the input
+    hist = (res[0].folder / "history.csv").read_text()
+    assert [hist.count(f"# stage {i}:") for i in (1, 2, 3)] == [1, 1, 1]
+    inp = (res[0].folder / "input.lmp").read_text()
+    size = rec["stage1_sizes"]["input.lmp"]
+    assert inp.encode()[:size] == (b.folder / "input.lmp").read_bytes()[:size]
+    assert inp.count("# ---- stage 2:") == 1 and " 0.5 rolling" in inp and inp.count(" 0.34 rolling") == 0
+    # run again: reused, nothing recomputed
+    assert [r.status for r in run_specs([rough], out, jobs=1)] == ["reused"]
+    assert run_folder(rough, out) == res[0].folder
