@@ -47,6 +47,8 @@ from .signals import Terminated, sigterm_deferred  # Terminated: part of this mo
 
 #: files a run writes (removed by a forced restart of the run; anything else in the folder is kept)
 RUN_FILES = ("run.json", "history.csv", "input.lmp", "cloud.data", "log.lammps", "cycles.csv")
+#: the files of a run folder that every stage appends to
+APPENDED = ("history.csv", "input.lmp", "log.lammps")
 
 
 class RunFolderError(RuntimeError):
@@ -364,9 +366,6 @@ def _start_from_source(folder: Path, plan: RunPlan, source: Path) -> dict:
     return {name: (folder / name).stat().st_size for name in APPENDED if (folder / name).exists()}
 
 
-#: the files of a run folder that every stage appends to
-APPENDED = ("history.csv", "input.lmp", "log.lammps")
-
 
 def _sizes(session: LammpsSession, folder: Path) -> dict:
     """Sizes (bytes) of the :data:`APPENDED` files now (LAMMPS' log flushed first)."""
@@ -415,7 +414,7 @@ def run_spec(spec: RunSpec, folder, force: bool = False, resume: bool = False, p
                                                      "previous_reason": previous.get("reason")})
             if rank == 0:
                 _prepare_resume(folder, plan, start_stage, int(done_stages[-1]["end_step"]))
-        if source is not None:   # stage 1 is the calibration's compression: start after it
+        if source is not None:   # stage 1 is another run's (a calibration's compression, a sweep's run): start after it
             if rank == 0:
                 write_cloud_data(folder / "cloud.data", plan)
                 record["stage1_sizes"] = _start_from_source(folder, plan, Path(first_stage_from))
