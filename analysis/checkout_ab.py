@@ -5,8 +5,8 @@ worktree or copy) and of this checkout, each in a fresh Python process; the hist
 byte-identical (the change is a pure speed-up) or the script says so.  Prints and writes the
 time per step of each (median, min) and the ratio of the medians; ``uptime`` before and after.
 
-    git worktree add /tmp/old HEAD~1
-    python3 analysis/checkout_ab.py --old /tmp/old --n 200 1000 --repeats 5 \
+    git worktree add ../old HEAD~1
+    python3 analysis/checkout_ab.py --old ../old --n 200 1000 --repeats 5 \
         --out analysis/results/servo_cache_ab.json
 """
 from __future__ import annotations
@@ -51,6 +51,14 @@ def _one(tree: Path, n: int, eps: float, folder: Path) -> dict:
     return json.loads(p.stdout.strip().splitlines()[-1])
 
 
+def _commit(tree: Path) -> str:
+    """The checkout's git commit (short), with "+changes" if it has uncommitted ones."""
+    git = ["git", "-C", str(tree)]
+    head = subprocess.run(git + ["rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    dirty = subprocess.run(git + ["status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True).stdout
+    return head + ("+changes" if dirty.strip() else "")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--old", required=True, type=Path, help="the other checkout (its lammps_triax/ and templates/)")
@@ -60,7 +68,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path)
     a = ap.parse_args(argv)
     uptime = [subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()]
-    res = {"old": str(a.old), "new": str(ROOT), "repeats": a.repeats, "cases": []}
+    res = {"old": _commit(a.old), "new": _commit(ROOT), "repeats": a.repeats, "cases": []}
     with tempfile.TemporaryDirectory() as d:
         for n in a.n:
             times = {"old": [], "new": []}
