@@ -13,6 +13,10 @@ def root() -> Path:
     return ROOT
 
 
+#: the suite's compress-stage settings (see fast_compress)
+FAST_COMPRESS = {"gain": 8.0, "max_rate": 8.0}
+
+
 def fast_compress(**kw):
     """The suite's isotropic compression: the default servo law (rate = gain (σ − σt)/σt, capped)
     with gain 8 /s and cap 8 /s instead of 2 and 1.  The cloud, which has no contact network
@@ -20,7 +24,13 @@ def fast_compress(**kw):
     steps instead of 60,000-112,000 (70-80 % of a test run's steps); e0 moves by -0.014 to +0.022,
     about a small sample's seed scatter.  Programs keep the default protocol."""
     from lammps_triax.specs import Compress
-    return Compress(**({"gain": 8.0, "max_rate": 8.0} | kw))
+    return Compress(**(FAST_COMPRESS | kw))
+
+
+def with_fast_compress(program: str) -> str:
+    """A TOML program's text with the suite's settings in each compress stage (fast_compress)."""
+    keys = "\n".join(f"{k} = {v!r}" for k, v in FAST_COMPRESS.items())
+    return program.replace('kind = "compress"', f'kind = "compress"\n{keys}')
 
 
 def small_spec(name="t", n=250, mu_prep=0.3, stages=None, seed=1, **kw):

@@ -10,9 +10,10 @@ import pytest
 
 from lammps_triax.engine.export import collect, export_program, run_deck
 from lammps_triax.engine.batch import run_program
+from conftest import with_fast_compress
 
 HERE = Path(__file__).resolve().parent
-SMALL = """
+SMALL = with_fast_compress("""
 name = "small"
 [sample]
 n = 200
@@ -21,15 +22,13 @@ mu_prep = 0.3
 history_every = 500
 [[stages]]
 kind = "compress"
-gain = 8.0                     # the suite's fast compression (conftest.fast_compress)
-max_rate = 8.0
 [[stages]]
 kind = "equilibrate"
 [[stages]]
 kind = "drained"
 rate = 0.5
 eps_a_end = 0.05
-"""
+""")
 
 
 def test_golden_deck_unchanged(tmp_path):

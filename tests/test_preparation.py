@@ -9,7 +9,7 @@ from lammps_triax import preparation as prep
 from lammps_triax.specs import Output, RunSpec, Sample
 from lammps_triax.subvolume import (slab_fraction, slab_product_volume, sphere_box_volume, sphere_box_volume_one,
                                     sphere_volume, void_ratio_in_box)
-from conftest import fast_compress
+from conftest import fast_compress, with_fast_compress
 
 # -- exact sphere volume inside a box -------------------------------------------------------------
 
@@ -144,8 +144,6 @@ def test_cache_key_ignores_name_and_density_but_not_the_sample():
 
 N = 200
 BASE = dict(n=N, p0=100e3)
-#: the compress stage of spec_for, as a program writes it (the programs here share its cache)
-FAST_TOML = "\n        ".join(f"{k} = {v!r}" for k, v in (("gain", fast_compress().gain), ("max_rate", fast_compress().max_rate)))
 
 
 def spec_for(boundary, **sample):
@@ -185,7 +183,7 @@ def rd_program(tmp_path, cache, name: str, rd: float):
     """A compress-only program with target_rd, and an output folder whose preparation cache holds
     the limits computed above (so no limit compression runs again), with their run folders."""
     prog = tmp_path / f"{name}.toml"
-    prog.write_text(textwrap.dedent(f"""
+    prog.write_text(with_fast_compress(textwrap.dedent(f"""
         name = "{name}"
         [sample]
         n = {N}
@@ -195,8 +193,7 @@ def rd_program(tmp_path, cache, name: str, rd: float):
         history_every = 500
         [[stages]]
         kind = "compress"
-        {FAST_TOML}
-    """))
+    """)))
     out = tmp_path / "out"
     out.mkdir()
     import shutil
@@ -305,7 +302,7 @@ def test_limits_command_writes_table_and_figure(limits_both, cache, tmp_path, ca
     from lammps_triax.cli import main
     out = tmp_path / "lim"
     prog = tmp_path / "lim.toml"   # the sample of limits_both, through a program
-    prog.write_text(textwrap.dedent(f"""
+    prog.write_text(with_fast_compress(textwrap.dedent(f"""
         name = "lim"
         [sample]
         n = {N}
@@ -313,8 +310,7 @@ def test_limits_command_writes_table_and_figure(limits_both, cache, tmp_path, ca
         history_every = 500
         [[stages]]
         kind = "compress"
-        {FAST_TOML}
-    """))
+    """)))
     assert main(["limits", str(prog), "--curve", "100e3", "150e3", "--out", str(out), "--cache", str(cache)]) == 0
     import pandas as pd
     t = pd.read_csv(out / "limits.csv")

@@ -18,9 +18,10 @@ from lammps_triax.engine.plan import build_plan
 from lammps_triax.engine.runner import folder_status
 from lammps_triax.program import load_program
 
+from conftest import with_fast_compress
 from test_restart_history import assert_same_contacts, contact_state
 
-PROGRAM = textwrap.dedent("""
+PROGRAM = with_fast_compress(textwrap.dedent("""
     name = "kr"
     [sample]
     n = 150
@@ -29,15 +30,13 @@ PROGRAM = textwrap.dedent("""
     history_every = 500
     [[stages]]
     kind = "compress"
-    gain = 8.0                    # the suite's fast compression (conftest.fast_compress)
-    max_rate = 8.0
     [[stages]]
     kind = "equilibrate"          # changes the friction: the resumed stage must get 0.34, not mu_prep
     [[stages]]
     kind = "drained"
     rate = 0.25
     eps_a_end = 0.04
-""")
+"""))
 
 
 KILL_AT_ROW = 40  # of the shear stage's 85 history rows (42,000 steps): killed about half way

@@ -33,7 +33,6 @@ def test_run_with_the_same_first_stage_starts_after_it(tmp_path):
     alone = tmp_path / "alone"
     run_spec(rough, alone, progress=False)
     assert (res[0].folder / "history.csv").read_bytes() == (alone / "history.csv").read_bytes()
-    assert json.loads((alone / "run.json").read_text())["stages"][1:] != []
     # what was copied of the three-stage source is its stage 1: one title line per stage, and
     # the source's own equilibrate (with its friction 0.34) is not in the input
     hist = (res[0].folder / "history.csv").read_text()

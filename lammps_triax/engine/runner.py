@@ -363,13 +363,11 @@ def _start_from_source(folder: Path, plan: RunPlan, source: Path) -> dict:
     for p in source.iterdir():
         if p.name.startswith((f"dump.1_{label}.", f"stage1_{label}")):
             shutil.copyfile(p, folder / p.name)
-    return {name: (folder / name).stat().st_size for name in APPENDED if (folder / name).exists()}
+    return _sizes(folder)
 
 
-
-def _sizes(session: LammpsSession, folder: Path) -> dict:
-    """Sizes (bytes) of the :data:`APPENDED` files now (LAMMPS' log flushed first)."""
-    session.lmp.flush_buffers()
+def _sizes(folder: Path) -> dict:
+    """Sizes (bytes) of the folder's :data:`APPENDED` files."""
     return {name: (folder / name).stat().st_size for name in APPENDED if (folder / name).exists()}
 
 
@@ -448,7 +446,8 @@ def run_spec(spec: RunSpec, folder, force: bool = False, resume: bool = False, p
                                          "complete": True, "restart": f"stage{stage.index}_{stage.label}.restart",
                                          **res.state})
                 if stage.index == 1 and rank == 0:   # what a run that starts from this one copies
-                    record["stage1_sizes"] = _sizes(session, folder)
+                    session.lmp.flush_buffers()   # (LAMMPS' log)
+                    record["stage1_sizes"] = _sizes(folder)
                 write()
             record["status"] = "complete"
         except BaseException as exc:
