@@ -303,6 +303,7 @@ def scaling(workdir: Path, reps=(1, 2, 5), steps=(4000, 1000, 200), ranks=(1, 2)
     cost of Python, LAMMPS and its libraries.
     """
     from ._mpi import mpi_env, mpirun_executable
+    workdir = Path(workdir).resolve()  # the timed processes run in it (absolute paths in their arguments)
     workdir.mkdir(parents=True, exist_ok=True)
     spec = prepare_packing(workdir)
     (workdir / "spec.json").write_text(json.dumps(spec.to_dict()))
@@ -319,7 +320,7 @@ def scaling(workdir: Path, reps=(1, 2, 5), steps=(4000, 1000, 200), ranks=(1, 2)
                        str(nsteps), style, str(out)]
                 if np_ > 1:
                     cmd = [mpirun_executable(), "-np", str(np_)] + cmd
-                _check(cmd, env=mpi_env())
+                _check(cmd, cwd=workdir, env=mpi_env())  # the rendered setup writes history.csv to the cwd
                 r = json.loads(out.read_text())
                 r.update(ranks=np_, neigh=style, us_per_particle_step=1e6 * r["wall_s"] / (r["n"] * r["steps"]),
                          bytes_per_particle=1024 * r["peak_rss_kB"] / r["n"])

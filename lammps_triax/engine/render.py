@@ -17,8 +17,14 @@ from .plan import RunPlan, StagePlan
 
 
 def templates_dir() -> Path:
+    """``$LAMMPS_TRIAX_TEMPLATES``, else the copy an installed wheel carries (``lammps_triax/_templates``,
+    setup.py), else the checkout's top-level ``templates/`` (editable install, source tree)."""
     env = os.environ.get("LAMMPS_TRIAX_TEMPLATES")
-    return Path(env) if env else Path(__file__).resolve().parents[2] / "templates"
+    if env:
+        return Path(env)
+    package = Path(__file__).resolve().parents[1]
+    installed = package / "_templates"
+    return installed if installed.is_dir() else package.parent / "templates"
 
 
 def _g(x) -> str:

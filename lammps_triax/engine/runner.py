@@ -141,10 +141,17 @@ def _git(root: Path, *args: str) -> Optional[str]:
     return out.stdout if out.returncode == 0 else None
 
 
+def _checkout() -> Optional[Path]:
+    """The source checkout the package runs from, or None for an installed wheel (whose site-packages
+    may lie inside some other git repository, whose hash is not ours)."""
+    root = Path(__file__).resolve().parents[2]
+    return root if (root / "pyproject.toml").is_file() and (root / "templates").is_dir() else None
+
+
 def git_hash() -> Optional[str]:
     """HEAD of the lammps_triax checkout, with ``-dirty`` when tracked files were changed."""
-    root = Path(__file__).resolve().parents[2]
-    head = _git(root, "rev-parse", "HEAD")
+    root = _checkout()
+    head = _git(root, "rev-parse", "HEAD") if root else None
     if head is None:
         return None
     dirty = (_git(root, "status", "--porcelain", "--untracked-files=no") or "").strip()
@@ -153,7 +160,8 @@ def git_hash() -> Optional[str]:
 
 def git_diff_sha1() -> Optional[str]:
     """SHA-1 of ``git diff HEAD`` (tracked changes), so that two dirty runs can be told apart."""
-    diff = _git(Path(__file__).resolve().parents[2], "diff", "HEAD")
+    root = _checkout()
+    diff = _git(root, "diff", "HEAD") if root else None
     return hashlib.sha1(diff.encode()).hexdigest() if diff else None
 
 
