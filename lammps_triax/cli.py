@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import warnings
 from pathlib import Path
@@ -14,7 +15,7 @@ def _run(args) -> int:
     from .engine.batch import run_program
     return run_program(args.program, args.out, force=args.force, resume=args.resume, jobs=args.jobs,
                        only=args.only, progress=not args.quiet, inertial_number=args.inertial_number,
-                       fast=args.fast)
+                       fast=args.fast, scheduler=args.scheduler)
 
 
 def _show(args) -> int:
@@ -34,6 +35,14 @@ def _plot(args) -> int:
     return 0
 
 
+def add_scheduler_option(parser) -> None:
+    """``--scheduler``: where a many-run command sends its runs (lammps_triax.engine.executor)."""
+    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                        help="a running Dask scheduler (tcp://HOST:PORT; its workers must see --out under the same "
+                             "path) or a dask-jobqueue cluster spec (FILE.toml); default: $LAMMPS_TRIAX_SCHEDULER, "
+                             "else --jobs local workers")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="lammps-triax", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -44,7 +53,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", type=Path, default=Path("runs"), help="folder for the run folders (default: runs)")
     r.add_argument("--force", action="store_true", help="overwrite complete runs")
     r.add_argument("--resume", action="store_true", help="continue interrupted runs from their last completed stage")
-    r.add_argument("--jobs", type=int, default=1, help="runs (and density calibrations) in parallel, one LAMMPS process each")
+    r.add_argument("--jobs", type=int, default=1,
+                   help="runs (and density calibrations) in parallel: a local Dask cluster of JOBS worker processes, "
+                        "one LAMMPS process per run")
+    add_scheduler_option(r)
     r.add_argument("--only", nargs="*", help="run only these run names")
     r.add_argument("--quiet", action="store_true", help="no progress bars")
     r.add_argument("--inertial-number", type=float, default=None, metavar="I",
@@ -97,6 +109,10 @@ def main(argv=None) -> int:
     except SpecError as exc:
         print(f"lammps-triax: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt as exc:   # Ctrl-C, or SIGTERM while a cluster runs (executor.Interrupted)
+        from .engine.executor import Interrupted
+        print("lammps-triax: interrupted; resume with --resume", file=sys.stderr)
+        return 128 + (signal.SIGTERM if isinstance(exc, Interrupted) else signal.SIGINT)
     except Exception as exc:  # noqa: BLE001 - one clear line for run failures, traceback with -X dev
         from .engine.driver import RunFailed
         from .engine.runner import RunFolderError

@@ -1,4 +1,4 @@
-"""Run a list of specs, in parallel processes, and return their histories.
+"""Run a list of specs, in parallel (``lammps_triax.engine.executor``), and return their histories.
 
 Each spec runs in its own folder ``OUT/<spec.name>-<key>``, ``key`` a hash of the spec, so a
 folder holds exactly one spec and a complete run of the same spec is reused instead of run
@@ -10,11 +10,8 @@ runs are reported, not raised: a sweep goes on and the caller decides.
 """
 from __future__ import annotations
 
-import atexit
-import concurrent.futures as cf
 import hashlib
 import json
-import multiprocessing as mp
 import time
 import traceback
 import warnings
@@ -63,12 +60,8 @@ class SweepResult:
 
 
 def _complete(spec: RunSpec, folder: Path) -> bool:
-    try:
-        rec = json.loads((folder / "run.json").read_text())
-    except (OSError, ValueError):
-        return False
-    same = json.loads(json.dumps(spec.to_dict(), default=str)) == rec.get("spec")
-    return rec.get("status") == "complete" and same and (folder / "history.csv").exists()
+    rec = _record_of(spec, folder)
+    return rec is not None and rec.get("status") == "complete" and (folder / "history.csv").exists()
 
 
 def _sources(todo: dict, out: Path) -> dict:
@@ -102,53 +95,35 @@ def _sources(todo: dict, out: Path) -> dict:
     return found
 
 
-def _run_one(spec: RunSpec, folder: Path, source: Optional[Path] = None) -> tuple[str, float, str]:
+def _run_one(spec: RunSpec, folder: Path, source: Optional[Path] = None, resume: bool = True) -> tuple[str, float, str]:
+    """Run ``spec`` in ``folder``; with ``resume`` an unfinished run of the same spec there (a
+    study stopped by Ctrl-C, a worker that died) is continued from its last completed stage,
+    anything else in the folder starts again."""
     from .engine.runner import run_spec
     t0 = time.perf_counter()
     try:
+        rec = _record_of(spec, folder) if resume else None
+        cont = rec is not None and (rec.get("status") != "complete" or (folder / "history.csv").exists())
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            rec = run_spec(spec, folder, force=True, progress=False, first_stage_from=source)
+            rec = run_spec(spec, folder, force=not cont, resume=cont, progress=False, first_stage_from=source)
         return rec.get("status", "failed"), time.perf_counter() - t0, rec.get("reason") or ""
     except Exception as exc:  # noqa: BLE001 - a sweep reports and goes on
         return "failed", time.perf_counter() - t0, f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}"
 
 
-_POOL: Optional[cf.ProcessPoolExecutor] = None
-_POOL_JOBS = 0
+def run_specs(specs: Sequence[RunSpec], out, jobs: int = 2, reuse: bool = True,
+              scheduler: Optional[str] = None) -> list[SweepResult]:
+    """Run every spec and return the results in order: through the executor of the study that
+    runs now (``engine.executor.using``), else one of ``jobs`` workers (1: in this process) or
+    the Dask ``scheduler``.
 
-
-def _pool(jobs: int) -> cf.ProcessPoolExecutor:
-    """A process pool kept between calls.  Workers are forked where the platform can (a forked
-    worker runs LAMMPS fine even after the parent ran it in-process, and scripts without a
-    ``__main__`` guard keep working), spawned elsewhere."""
-    global _POOL, _POOL_JOBS
-    if _POOL is None or _POOL_JOBS != jobs:
-        shutdown()
-        method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
-        _POOL = cf.ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context(method))
-        _POOL_JOBS = jobs
-    return _POOL
-
-
-def shutdown() -> None:
-    """Stop the worker processes of the sweep pool (also done at exit)."""
-    global _POOL
-    if _POOL is not None:
-        _POOL.shutdown(wait=True, cancel_futures=True)
-        _POOL = None
-
-
-atexit.register(shutdown)
-
-
-def run_specs(specs: Sequence[RunSpec], out, jobs: int = 2, reuse: bool = True) -> list[SweepResult]:
-    """Run every spec (``jobs`` at a time; 1: in this process) and return the results in order.
-
-    Complete runs of the same spec found in ``out`` are reused unless ``reuse`` is False, and a
-    run whose first stage a complete run in ``out`` has computed starts after it (:func:`_sources`).
-    Two specs with the same name and content share one folder and run once.
+    Complete runs of the same spec found in ``out`` are reused and unfinished ones continued
+    unless ``reuse`` is False, and a run whose first stage a complete run in ``out`` has
+    computed starts after it (:func:`_sources`).  Two specs with the same name and content share
+    one folder and run once.
     """
+    from .engine.executor import Job, using
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     folders = [run_folder(s, out) for s in specs]
@@ -162,26 +137,27 @@ def run_specs(specs: Sequence[RunSpec], out, jobs: int = 2, reuse: bool = True) 
         else:
             todo[folder] = spec
     sources = _sources(todo, out) if todo and reuse else {}
-    if jobs <= 1 or len(todo) <= 1:
-        for folder, spec in todo.items():
-            results[folder] = SweepResult(spec, folder, *_run_one(spec, folder, sources.get(folder)))
-    elif todo:
-        ex = _pool(jobs)
-        futs = {ex.submit(_run_one, spec, folder, sources.get(folder)): folder for folder, spec in todo.items()}
-        for fut in cf.as_completed(futs):
-            folder = futs[fut]
-            try:
-                status, wall, err = fut.result()
-            except Exception as exc:  # noqa: BLE001 - a crashed worker fails its run only
-                status, wall, err = "failed", 0.0, f"{type(exc).__name__}: {exc}"
-                shutdown()
-            results[folder] = SweepResult(todo[folder], folder, status, wall, err)
+    jobs_ = [Job(_run_one, (spec, folder, sources.get(folder), reuse), label=folder.name, folder=folder,
+                 retry_kwargs={"resume": True}) for folder, spec in todo.items()]
+    with using(jobs if len(todo) > 1 else 1, scheduler) as ex:
+        for job, o in zip(jobs_, ex.run(jobs_)):
+            status, wall, err = o.value if o.ok else ("failed", 0.0, o.error)
+            results[job.folder] = SweepResult(job.args[0], job.folder, status, wall, err)
     return [results[f] for f in folders]
 
 
-def histories(specs: Sequence[RunSpec], out, jobs: int = 2) -> list[pd.DataFrame]:
+def _record_of(spec: RunSpec, folder: Path) -> Optional[dict]:
+    """run.json of ``folder`` if it holds a run of exactly ``spec`` (any status)."""
+    try:
+        rec = json.loads((folder / "run.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return rec if json.loads(json.dumps(spec.to_dict(), default=str)) == rec.get("spec") else None
+
+
+def histories(specs: Sequence[RunSpec], out, jobs: int = 2, scheduler: Optional[str] = None) -> list[pd.DataFrame]:
     """The history DataFrames of :func:`run_specs`; raises RuntimeError naming the runs that failed."""
-    res = run_specs(specs, out, jobs=jobs)
+    res = run_specs(specs, out, jobs=jobs, scheduler=scheduler)
     bad = [r for r in res if not r.ok]
     if bad:
         raise RuntimeError("; ".join(f"{r.folder.name}: {r.error.splitlines()[0] if r.error else r.status}"

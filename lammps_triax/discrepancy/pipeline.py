@@ -94,6 +94,7 @@ class Options:
     alpha: float = 0.05
     maxiter: int = 10                          # optimiser evaluations
     jobs: int = 2
+    scheduler: Optional[str] = None            # a Dask scheduler or cluster spec (lammps_triax.engine.executor)
     lab_noise_rel: float = 0.01                # measurement noise of lab features (relative, stresses and moduli)
     lab_noise_abs: float = 1e-4                # ... and absolute, strains
     measured_scatter: float = 1.0              # specimen scatter of the measured data / that of one DEM seed
@@ -546,13 +547,22 @@ class Study:
         seeds = sorted(set(o.seeds) | set(o.signature_seeds) | set(o.calibration_seeds))
         settings = LimitSettings(p=1e3 * (o.limit_p_kPa or 100.0), curve=(1e3 * (o.limit_p_kPa or 100.0),),
                                  mu_loose=o.mu_grid[-1])
+        from ..engine.executor import Job, using
+        jobs = []
         for t in self.tests:
             for seed in seeds:
                 spec = spec_for_test(self.base, t, seed, self.rate[t.kind])
                 target = {"target_rd": t.rd} if o.matching == "relative_density" else {"target_e0": t.e0}
                 spec = dataclasses.replace(spec, sample=dataclasses.replace(spec.sample, mu_prep=None, **target))
-                t.mu_by_seed[seed] = resolve_targets(spec, cache_dir=self.runs / "preparation", settings=settings,
-                                                     mu_max=o.mu_grid[-1]).sample.mu_prep
+                jobs.append(Job(resolve_targets, (spec,), {"cache_dir": self.runs / "preparation", "settings": settings,
+                                                           "mu_max": o.mu_grid[-1]}, label=f"{t.id}_s{seed}"))
+        with using(o.jobs, o.scheduler, say=self.log) as ex:   # (the cache's locks keep shared compressions single)
+            outs = ex.run(jobs, desc="calibrations")
+        for (t, seed), out in zip([(t, s) for t in self.tests for s in seeds], outs):
+            if not out.ok:
+                raise RuntimeError(f"{out.job.label}: the density calibration failed: {out.error.splitlines()[0]}")
+            t.mu_by_seed[seed] = out.value.sample.mu_prep
+        for t in self.tests:
             t.mu_prep = float(np.mean(list(t.mu_by_seed.values())))
 
     # ----------------------------------------------------------------- 1. compare
@@ -1044,6 +1054,12 @@ def run_study(measured, baseline, out, options: Options = Options(), ranker=None
     OUT/report.md and the figures, and returns the :class:`Study` (its ``result`` is the
     diagnosis dict).  ``measured``: a folder or a list of LabTest objects; ``baseline``: a
     program path or a RunSpec; ``ranker`` replaces :func:`~.ranking.rank_mechanisms`."""
+    from ..engine.executor import using
+    with using(options.jobs, options.scheduler, say=log):   # one cluster for every sweep of the study
+        return _run_study(measured, baseline, out, options, ranker, log)
+
+
+def _run_study(measured, baseline, out, options: Options, ranker, log) -> Study:
     t_start = time.perf_counter()
     base, prog_seeds = baseline_spec(baseline)
     if prog_seeds and options.seeds == Options().seeds:
@@ -1234,7 +1250,7 @@ def _diagnose_cli(args) -> int:
                    max_strain=args.max_strain, rate=args.rate, matching=args.matching, density=args.density,
                    mu_grid=tuple(args.mu_grid), mu_resolution=args.mu_resolution, limit_p_kPa=args.limit_p,
                    matching_seeds=tuple(args.matching_seeds) if args.matching_seeds else None,
-                   mechanisms=args.mechanisms, maxiter=args.maxiter, jobs=args.jobs,
+                   mechanisms=args.mechanisms, maxiter=args.maxiter, jobs=args.jobs, scheduler=args.scheduler,
                    p_ref=args.p_ref * 1e3 if args.p_ref else None, measured_scatter=args.measured_scatter,
                    runs_dir=str(args.runs_dir) if args.runs_dir else None, figures=not args.no_figures)
     res = diagnose(args.measured_dir, args.baseline, args.out, opts)
@@ -1265,7 +1281,9 @@ def add_cli(sub) -> None:
     d.add_argument("--mechanisms", nargs="*", help=f"candidates (default: {' '.join(runnable())})")
     d.add_argument("--maxiter", type=int, default=10, help="optimiser evaluations")
     d.add_argument("--p-ref", type=float, default=None, help="kPa, Hertz switch-on pressure (default: geometric mean p′0)")
-    d.add_argument("--jobs", type=int, default=2, help="simulations in parallel")
+    d.add_argument("--jobs", type=int, default=2, help="simulations in parallel (local Dask worker processes)")
+    from ..cli import add_scheduler_option
+    add_scheduler_option(d)
     d.add_argument("--signature-seeds", nargs="*", type=int, help="seeds of the signature sweeps (default: first two)")
     d.add_argument("--calibration-seeds", nargs="*", type=int, help="seeds of the calibration (default: first two)")
     d.add_argument("--density", choices=["lookup", "per_specimen"], default="lookup",

@@ -1,8 +1,6 @@
 """Running a whole program: every run in its own folder, optionally several at once."""
 from __future__ import annotations
 
-import concurrent.futures as cf
-import sys
 import traceback
 import warnings
 from typing import Optional
@@ -12,6 +10,7 @@ from ..program import load_program
 from ..specs import RunSpec
 from ..validation import SpecError
 from .driver import RunFailed
+from .executor import Executor, Job, Outcome, check_jobs
 from .runner import RunFolderError, folder_status, run_spec
 
 
@@ -74,16 +73,18 @@ def program_paths(paths) -> list[Path]:
 
 def run_program(program_path, out, force: bool = False, resume: bool = False, jobs: int = 1,
                 only=None, progress: bool = True, inertial_number: Optional[float] = None,
-                fast: bool = False) -> int:
+                fast: bool = False, scheduler: Optional[str] = None) -> int:
     """Run one or several programs (files or folders of them) into ``out/<program name>/<run name>``;
     returns 0 if all runs complete.
 
     ``inertial_number``: run every shear stage at this target I instead of the program's rates
     (``lammps_triax.rates``; run.json records it).  ``fast``: every stage of a checked kind at the
-    checked I (``RunSpec.with_verified_rates``) where that is faster.  With ``jobs`` > 1 every run of every program
-    goes into one pool of worker processes (:func:`_schedule`), the density calibrations included.
+    checked I (``RunSpec.with_verified_rates``) where that is faster.  Every run of every program
+    and the density calibrations go through one :class:`~.executor.Executor` (:func:`_schedule`):
+    here with ``jobs`` 1, else on ``jobs`` local worker processes or the Dask ``scheduler``.
     """
     from ..engine.plan import build_plan
+    check_jobs(jobs)
     if fast and inertial_number is not None:
         raise SpecError("give --fast or --inertial-number, not both")
     progs = [load_program(p) for p in program_paths(program_path)]
@@ -113,19 +114,10 @@ def run_program(program_path, out, force: bool = False, resume: bool = False, jo
     rank, _ = mpi_rank_size()
     say = print if rank == 0 else (lambda *a, **k: None)  # under mpirun every rank drives; one reports
     work, twins = _twins(work)
-    if jobs <= 1 or len(work) == 1:
-        if any(_has_target(s) for _, s in work):
-            # target_rd / target_e0 -> mu_prep by calibrating on each run's own cloud (cached in
-            # OUT/_preparation), all before the first run, so an unreachable target stops them all;
-            # the preparation module runs compressions through this engine: imported when needed
-            from ..preparation import resolve_targets
-            work = [(g, resolve_targets(s, cache_dir=cache, say=say)) for g, s in work]
-        results = []
-        for g, spec in work:
-            results.append(_one(spec, Path(out) / g / spec.name, force, resume, progress, cache))
-            say(_line(results[-1]), flush=True)
-    else:
-        results = _schedule(work, Path(out), cache, jobs, force, resume)
+    # one run alone gains nothing from a cluster of local workers: it runs here, with its progress bar
+    with Executor(1 if len(work) == 1 and not scheduler else jobs, scheduler, say=say,
+                  progress=progress and rank == 0) as ex:
+        results = _schedule(work, Path(out), cache, ex, force, resume, progress and rank == 0, say)
     for g, spec, (g0, spec0) in twins:   # the same run in another program: copied
         results.append(_copy(Path(out) / g0 / spec0.name, spec, Path(out) / g / spec.name, force, resume))
         say(_line(results[-1]), flush=True)
@@ -166,40 +158,41 @@ def _copy(source: Path, spec: RunSpec, folder: Path, force: bool, resume: bool) 
     return spec.name, "complete", f"the same run as {source.parent.name}/{source.name}, copied"
 
 
-def _compress(spec: RunSpec, mu: float, pressures: list, cache: Path) -> None:
+def _compress(spec: RunSpec, mu: float, pressures: list, cache: Path, say=lambda s: None) -> None:
     from ..preparation import Store, compress_series
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        compress_series(spec, mu, pressures, Store(spec, cache))
+        compress_series(spec, mu, pressures, Store(spec, cache), say)
 
 
-def _resolve_and_run(spec: RunSpec, folder: Path, cache: Path, force: bool, resume: bool) -> tuple[str, str, str]:
+def _resolve_and_run(spec: RunSpec, folder: Path, cache: Path, force: bool, resume: bool, progress: bool = False,
+                     say=lambda s: None) -> tuple[str, str, str]:
     if _has_target(spec):
         from ..preparation import resolve_targets
         try:
-            spec = resolve_targets(spec, cache_dir=cache)
+            spec = resolve_targets(spec, cache_dir=cache, say=say)
         except SpecError as exc:
             return spec.name, "failed", str(exc)
-    return _one(spec, folder, force, resume, False, cache)
+    return _one(spec, folder, force, resume, progress, cache)
 
 
-def _schedule(work: list, out: Path, cache: Path, jobs: int, force: bool, resume: bool) -> list:
-    """Every run of ``work`` [(program name, spec)] on ``jobs`` worker processes.
+def _schedule(work: list, out: Path, cache: Path, ex: Executor, force: bool, resume: bool, progress: bool,
+              say) -> list:
+    """Every run of ``work`` [(program name, spec)] through the executor ``ex``.
 
     1. The compressions that every density calibration of a cloud needs (its limits and the ends
        of the μ range at p′0, ``preparation.shared_compressions``), each once, in parallel.
-    2. Every target is checked against them (an unreachable one stops everything before any run,
-       as in the serial path).
+    2. Every target is checked against them (an unreachable one stops everything before any run).
     3. The runs, those with a target first (their chains are the longest): each calibrates in its
-       worker (the search's own compressions; two runs with the same target share them through
-       the cache's locks), then runs.
+       job (the search's own compressions; two runs with the same target share them through
+       the cache's locks), then runs.  A job whose worker dies is retried and resumes its run.
     Only at the step from 1 to 3 may a worker wait for another; before this pool, the serial
     calibrations of the wall programs took most of their wall time (about 14 of 18 min).
-    Each run's search depends only on its own cloud and target, so it finds the same μ_prep as
-    the serial path, whatever else runs beside it.
+    Each run's search depends only on its own cloud and target, so it finds the same μ_prep
+    wherever and beside whatever it runs.
     """
-    from tqdm.auto import tqdm
     from ..preparation import Store, calibrate, shared_compressions
+    here = {"say": say} if ex.inline else {}   # (a worker's output goes nowhere)
     targeted = [s for _, s in work if _has_target(s)]
     shared, seen = [], set()
     for spec in targeted:
@@ -208,26 +201,26 @@ def _schedule(work: list, out: Path, cache: Path, jobs: int, force: bool, resume
             k = (store.key, mu, tuple(ps))
             if k not in seen and store.find(mu, ps) is None:
                 seen.add(k)
-                shared.append((spec, mu, ps))
-    with cf.ProcessPoolExecutor(max_workers=jobs) as ex:
-        if shared:
-            with tqdm(total=len(shared), desc="preparation", unit="compression", disable=None) as bar:
-                futs = [ex.submit(_compress, spec, mu, ps, cache) for spec, mu, ps in shared]
-                for f in cf.as_completed(futs):
-                    f.result()
-                    bar.update()
-        for spec in targeted:   # the reachability check reads the cache: no compression
-            s = spec.sample
-            calibrate(spec, target_rd=s.target_rd, target_e0=s.target_e0, cache_dir=cache, check_only=True)
-        # targeted runs first (calibration + run), then the rest, each group in program order
-        order = sorted(work, key=lambda gs: not _has_target(gs[1]))
-        results = []
-        with tqdm(total=len(order), desc="runs", unit="run", disable=None) as bar:
-            futs = [ex.submit(_resolve_and_run, spec, out / g / spec.name, cache, force, resume) for g, spec in order]
-            for f in cf.as_completed(futs):
-                results.append(f.result())
-                bar.write(_line(results[-1]))
-                bar.update()
+                shared.append(Job(_compress, (spec, mu, ps, cache), here, label=f"prep_{spec.name}_mu{mu:g}"))
+    bad = [o for o in ex.run(shared, desc="runs") if not o.ok]
+    if bad:
+        raise RunFailed(None, f"{bad[0].job.label}, a compression of the density calibrations: "
+                              f"{bad[0].error.splitlines()[0]}")
+    for spec in targeted:   # the reachability check reads the cache: no compression
+        s = spec.sample
+        calibrate(spec, target_rd=s.target_rd, target_e0=s.target_e0, cache_dir=cache, check_only=True)
+    # targeted runs first (calibration + run), then the rest, each group in program order
+    order = sorted(work, key=lambda gs: not _has_target(gs[1]))
+    jobs = [Job(_resolve_and_run, (spec, out / g / spec.name, cache),
+                dict(here, force=force, resume=resume, progress=progress and ex.inline), label=spec.name,
+                folder=out / g / spec.name, retry_kwargs={"force": False, "resume": True}) for g, spec in order]
+    results = []
+
+    def done(o: Outcome) -> None:
+        results.append(o.value if o.ok else (o.job.args[0].name, "failed", o.error))
+        ex.write(_line(results[-1]))
+
+    ex.run(jobs, on_done=done, desc="runs")
     return results
 
 

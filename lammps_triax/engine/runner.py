@@ -30,6 +30,7 @@ import datetime as _dt
 import fcntl
 import hashlib
 import importlib.metadata as md
+import json
 import os
 import platform
 import subprocess
@@ -42,6 +43,7 @@ from .._mpi import mpi_rank_size
 from ..io import atomic_write_json, atomic_write_text, read_json
 from ..specs import RunSpec
 from .driver import LammpsSession, RunFailed
+from .executor import ENV_WORKER
 from .plan import RunPlan, build_plan, cloud_data_text, prep_friction, write_cloud_data
 from .signals import Terminated, sigterm_deferred  # Terminated: part of this module's API
 
@@ -175,6 +177,15 @@ def versions(lmp=None) -> dict:
     return out
 
 
+def worker_record() -> dict:
+    """Who runs this attempt (run.json ``worker``): host and process, and, when the executor
+    started it, the Dask worker's address and name and the task key (``LAMMPS_TRIAX_WORKER``)."""
+    out = {"host": platform.node(), "pid": os.getpid()}
+    with contextlib.suppress(ValueError, TypeError):
+        out.update(json.loads(os.environ.get(ENV_WORKER) or "{}"))
+    return out
+
+
 # -- records --------------------------------------------------------------------------
 
 def plan_record(plan: RunPlan) -> dict:
@@ -304,8 +315,6 @@ def first_stage_key(plan: RunPlan) -> str:
     """Hash of what decides a run's state at the end of stage 1 (:func:`_first_stage_text` and
     cloud.data without its title line): runs with the same key end stage 1 bit for bit alike.
     run.json records it, so that a sweep finds a complete run to start another from."""
-    import hashlib
-    import json
     text = json.dumps([_first_stage_text(plan), cloud_data_text(plan).split("\n", 1)[1]], default=str)
     return hashlib.sha1(text.encode()).hexdigest()[:16]
 
@@ -409,7 +418,8 @@ def run_spec(spec: RunSpec, folder, force: bool = False, resume: bool = False, p
             record = dict(previous, status="running", reason=None, stages=done_stages)
             record.setdefault("resumes", []).append({"at": now, "from_stage": start_stage, "mpi_ranks": nranks,
                                                      "previous_status": previous.get("status"),
-                                                     "previous_reason": previous.get("reason")})
+                                                     "previous_reason": previous.get("reason"),
+                                                     "previous_worker": previous.get("worker")})
             if rank == 0:
                 _prepare_resume(folder, plan, start_stage, int(done_stages[-1]["end_step"]))
         if source is not None:   # stage 1 is another run's (a calibration's compression, a sweep's run): start after it
@@ -427,6 +437,7 @@ def run_spec(spec: RunSpec, folder, force: bool = False, resume: bool = False, p
         t0 = time.perf_counter()
         session = LammpsSession(plan, folder, log_append=start_stage > 1)
         record["versions"] = versions(session.lmp)
+        record["worker"] = worker_record()
         bar = _ProgressBar(plan, enabled=progress and rank == 0)
         try:
             if start_stage == 1:
@@ -475,7 +486,6 @@ def run_spec(spec: RunSpec, folder, force: bool = False, resume: bool = False, p
 def same_run_key(spec) -> str:
     """What decides a run's result: its spec (a RunSpec or its dict) without name, notes and
     compare_with (two runs with the same key compute the same thing)."""
-    import json
     d = dict(spec) if isinstance(spec, dict) else spec.to_dict()
     for k in ("name", "notes", "compare_with"):
         d.pop(k, None)

@@ -1,0 +1,495 @@
+"""The one executor of every many-run path (``run --jobs``, sweeps, density calibrations,
+``diagnose``, ``limits``, the bench): Dask distributed.
+
+Where the jobs run (:class:`Executor`):
+
+* ``jobs`` 1 and no scheduler: here, one after the other (a plain ``lammps-triax run``; under
+  ``mpirun`` every rank runs them);
+* ``jobs`` N > 1: an embedded ``LocalCluster`` of N worker processes, one thread each, on 127.0.0.1;
+* ``scheduler="tcp://HOST:PORT"`` (``--scheduler``, or the environment variable
+  ``LAMMPS_TRIAX_SCHEDULER``): a running Dask scheduler and its workers, which must see the run
+  folders under the same path (a shared file system);
+* ``scheduler="cluster.toml"``: a dask-jobqueue cluster (Slurm, PBS, ...) from a cluster spec
+  (:func:`jobqueue_cluster`; ``pip install .[cluster]``).
+
+Isolation: a Dask task does not run its job itself; it starts a fresh Python process for it
+(``python -m lammps_triax.engine.executor JOB RESULT``) and waits, so a LAMMPS crash, a numba or
+MPI state ends that process only: the worker goes on and the job is reported failed.
+
+Faults: a worker that dies (SIGKILL, a lost node) loses no run.  Its job's process sees its parent
+gone and stops at the end of its chunk (SIGTERM to itself: the runner records ``failed``,
+"terminated by SIGTERM"), and the scheduler gives the task to another worker.  That attempt finds
+its own run folder (run.json ``worker.task`` is the task's key), waits until the first attempt has
+let go of the folder's lock and continues the run from its last completed stage (the job's
+``retry_kwargs``: ``resume``), bit for bit the run an undisturbed worker computes.
+
+Stop: SIGINT (Ctrl-C) or SIGTERM of the client sets a Dask ``Event`` that every task watches;
+each sends SIGTERM to its job's process, which ends its chunk (``numerics.check_every`` steps)
+and records its run ``failed`` with the reason, resumable with ``--resume``.  Jobs that have not
+started are cancelled.  The worker processes ignore the terminal's SIGINT and the jobs' processes
+run in their own sessions, so only this path stops them.
+
+Progress: one display per executor (a whole study, however many batches it submits): jobs done,
+running and failed, with an ETA; the scheduler and dashboard addresses are printed when a cluster
+starts.  Each job's process gets ``LAMMPS_TRIAX_WORKER`` (the worker's address and name, the task
+key), which :func:`lammps_triax.engine.runner.run_spec` records in run.json (``worker``).
+"""
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import pickle
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import traceback
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Optional, Sequence
+
+from ..validation import SpecError
+
+ENV_SCHEDULER = "LAMMPS_TRIAX_SCHEDULER"
+ENV_WORKER = "LAMMPS_TRIAX_WORKER"
+#: a job asked to stop ends its chunk first; after this long it is killed (its run then reads
+#: as interrupted: still resumable)
+STOP_GRACE_S = 120.0
+#: a retried job waits this long for its orphaned first attempt to release the run folder
+LOCK_WAIT_S = 300.0
+POLL_S = 0.5
+
+
+class SchedulerError(SpecError):
+    """The scheduler or cluster spec given cannot be used (before any run starts)."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGTERM of the client: handled as Ctrl-C (the study stops, its runs stay resumable)."""
+
+
+@dataclass(frozen=True)
+class Job:
+    """``fn(*args, **kwargs)`` in a fresh process; ``fn`` a module-level function (it is pickled).
+
+    ``folder``: the run folder the job writes, if any.  A retried attempt (its worker died) that
+    finds the folder's run.json written by an earlier attempt of the same task calls ``fn`` with
+    ``retry_kwargs`` merged into ``kwargs`` (e.g. ``{"resume": True}``)."""
+
+    fn: Callable
+    args: tuple = ()
+    kwargs: dict = field(default_factory=dict)
+    label: str = ""
+    folder: Optional[Path] = None
+    retry_kwargs: dict = field(default_factory=dict)
+
+
+@dataclass
+class Outcome:
+    """What a job gave: ``value`` (fn's return value) if ``ok``, else ``error`` (one line first)."""
+
+    job: Job
+    ok: bool
+    value: Any = None
+    error: str = ""
+
+
+_ACTIVE: list["Executor"] = []
+
+
+@contextlib.contextmanager
+def using(jobs: int = 1, scheduler: Optional[str] = None, **kw):
+    """The executor of the study now running (an enclosing :func:`using` or ``with Executor``),
+    else a new one for the block: a diagnosis opens one, and every sweep inside shares its cluster."""
+    if _ACTIVE:
+        yield _ACTIVE[-1]
+        return
+    with Executor(jobs, scheduler, **kw) as ex:
+        yield ex
+
+
+def check_jobs(jobs) -> int:
+    """``--jobs`` as an int ≥ 1, or a SpecError."""
+    if not isinstance(jobs, int) or isinstance(jobs, bool) or jobs < 1:
+        raise SpecError(f"--jobs = {jobs!r}: give a whole number of parallel runs ≥ 1")
+    return jobs
+
+
+class Executor:
+    """Runs lists of :class:`Job` (module docstring); a context manager (the cluster starts at the
+    first :meth:`run` that has jobs and closes with the block)."""
+
+    def __init__(self, jobs: int = 1, scheduler: Optional[str] = None, say: Callable = print,
+                 progress: bool = True, local: bool = False):
+        self.jobs = check_jobs(jobs)
+        env = os.environ.get(ENV_SCHEDULER) or None
+        self.scheduler = scheduler if scheduler is not None else env
+        self.local = local or self.scheduler == "local"   # a LocalCluster even for one worker (the bench)
+        self.say = say
+        self.progress = progress
+        self.client = None
+        self.cluster = None
+        self.token = uuid.uuid4().hex[:12]
+        self.topic = f"lammps_triax-{self.token}"
+        self._started: set = set()
+        self._ended: set = set()
+        self._lock = threading.Lock()
+        self._bar = None
+        self.counts = {"done": 0, "failed": 0}
+
+    @property
+    def inline(self) -> bool:
+        return self.jobs <= 1 and not self.scheduler and not self.local
+
+    # -- lifetime ------------------------------------------------------------------------
+    def __enter__(self):
+        _ACTIVE.append(self)
+        return self
+
+    def __exit__(self, *exc):
+        _ACTIVE.remove(self)
+        self.close()
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+        with contextlib.suppress(Exception):
+            if self.client is not None:
+                self.client.close(timeout=10)
+        with contextlib.suppress(Exception):
+            if self.cluster is not None:
+                self.cluster.close(timeout=30)
+        self.client = self.cluster = None
+
+    def _start(self) -> None:
+        from distributed import Client
+        target = self.scheduler
+        if target in (None, "local"):
+            self.cluster = _local_cluster(self.jobs)
+            what = f"local Dask cluster of {self.jobs} worker processes"
+        elif Path(target).suffix == ".toml":
+            self.cluster = jobqueue_cluster(Path(target))
+            what = f"dask-jobqueue cluster from {target}"
+        else:
+            what = f"Dask scheduler {target}"
+        try:
+            self.client = Client(self.cluster if self.cluster is not None else target, timeout="30s")
+        except (OSError, TimeoutError, ValueError) as exc:
+            self.close()
+            raise SchedulerError(f"cannot reach the {what}: {exc}") from None
+        self.client.subscribe_topic(self.topic, self._event)
+        dash = self.client.dashboard_link if _has_bokeh() else "none (pip install bokeh)"
+        self._say(f"{what}: scheduler {self.client.scheduler.address}, dashboard {dash}")
+
+    def _event(self, event) -> None:
+        """A task's start or end (``Worker.log_event``; called on the client's event loop)."""
+        msg = event[1]
+        with self._lock:
+            (self._started if "start" in msg else self._ended).add(msg.get("start") or msg.get("end"))
+
+    # -- running ----------------------------------------------------------------------------
+    def run(self, jobs: Sequence[Job], on_done: Optional[Callable[[Outcome], None]] = None,
+            desc: str = "runs") -> list[Outcome]:
+        """Every job (in parallel where the executor has workers); the outcomes in job order.
+        ``on_done`` is called with each outcome as it arrives.  SIGINT or SIGTERM stops the
+        jobs (module docstring) and raises KeyboardInterrupt."""
+        jobs = list(jobs)
+        if not jobs:
+            return []
+        on_done = on_done or (lambda o: None)
+        if self.inline:
+            outs = []
+            for job in jobs:
+                outs.append(_inline(job))
+                on_done(outs[-1])
+            return outs
+        if self.client is None:
+            self._start()
+        bar = self._progress(len(jobs), desc)
+        keys = [f"{_safe(job.label) or 'job'}-{uuid.uuid4().hex[:10]}" for job in jobs]
+        stop = f"{self.topic}-stop"
+        with _sigterm_raises():
+            futs = [self.client.submit(_remote, job, key, stop, self.topic, key=key, pure=False)
+                    for job, key in zip(jobs, keys)]
+            outs: list = [None] * len(jobs)
+            pending = dict(enumerate(futs))
+            try:
+                while pending:
+                    for i in [i for i, f in pending.items() if f.done()]:
+                        outs[i] = _outcome(jobs[i], pending.pop(i))
+                        self.counts["done" if outs[i].ok else "failed"] += 1
+                        on_done(outs[i])
+                        if bar is not None:
+                            bar.update()
+                    self._show(bar, keys)
+                    if pending:
+                        time.sleep(POLL_S / 2)
+            except BaseException:
+                self._stop(stop, list(pending.values()))
+                raise
+        return outs
+
+    def _stop(self, stop: str, pending: list) -> None:
+        """Ask every running job to end its chunk and record its run; cancel the others."""
+        from distributed import Event
+        with contextlib.suppress(BaseException):
+            Event(stop, client=self.client).set()
+        with self._lock:
+            running = [f for f in pending if f.key in self._started and f.key not in self._ended]
+        with contextlib.suppress(BaseException):
+            self.client.cancel([f for f in pending if f not in running])
+        deadline = time.monotonic() + STOP_GRACE_S + 10
+        try:
+            while any(not f.done() for f in running) and time.monotonic() < deadline:
+                time.sleep(0.2)
+        except KeyboardInterrupt:   # a second Ctrl-C: stop waiting (closing the cluster stops them too)
+            pass
+        with contextlib.suppress(BaseException):
+            self.client.cancel(running)
+
+    def _progress(self, n: int, desc: str):
+        if not self.progress:
+            return None
+        if self._bar is None:
+            from tqdm.auto import tqdm
+            self._bar = tqdm(total=0, desc=desc, unit="job", disable=None, dynamic_ncols=True)
+        self._bar.total += n
+        self._bar.refresh()
+        return self._bar
+
+    def _show(self, bar, keys) -> None:
+        if bar is None:
+            return
+        with self._lock:
+            running = sum(k in self._started and k not in self._ended for k in keys)
+        bar.set_postfix_str(f"running {running}, failed {self.counts['failed']}", refresh=False)
+
+    def write(self, line: str) -> None:
+        """A line above the progress display (or plain, without one)."""
+        if self._bar is not None and not self._bar.disable:
+            self._bar.write(line)
+        else:
+            self._say(line)
+
+    def _say(self, line: str) -> None:
+        self.say(line)
+        sys.stdout.flush()
+
+
+def _safe(label: str) -> str:
+    return "".join(c if c.isalnum() or c in "._" else "_" for c in str(label))[:60]
+
+
+def _inline(job: Job) -> Outcome:
+    try:
+        return Outcome(job, True, job.fn(*job.args, **job.kwargs))
+    except Exception as exc:  # noqa: BLE001 - a failed job is an outcome, as on a worker
+        return Outcome(job, False, error=f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=5)}")
+
+
+def _outcome(job: Job, fut) -> Outcome:
+    if fut.status == "cancelled":
+        return Outcome(job, False, error="cancelled")
+    try:
+        ok, value, error = fut.result()
+    except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker: the task's workers kept dying
+        return Outcome(job, False, error=f"{type(exc).__name__}: {exc}")
+    return Outcome(job, ok, value, error)
+
+
+@contextlib.contextmanager
+def _sigterm_raises():
+    """While the client waits: SIGTERM raises :class:`Interrupted` (main thread only)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        raise Interrupted()
+
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+@contextlib.contextmanager
+def _sigint_ignored():
+    """Processes started in the block inherit SIGINT ignored (a spawned Python keeps it so): the
+    terminal's Ctrl-C reaches the client only, which stops the jobs in order."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+def _has_bokeh() -> bool:
+    try:
+        import bokeh  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _local_cluster(n: int):
+    from distributed import LocalCluster
+    with _sigint_ignored():
+        # memory_limit 0: the runs live in the jobs' processes, not in the worker (whose monitor
+        # would otherwise restart it at a fraction of the machine's memory)
+        return LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                            scheduler_port=0, dashboard_address=":0" if _has_bokeh() else None,
+                            memory_limit=0)
+
+
+def jobqueue_cluster(path: Path):
+    """A dask-jobqueue cluster from a cluster spec (TOML)::
+
+        kind = "slurm"          # slurm, pbs, sge, lsf, oar, htcondor, moab: dask_jobqueue.<Kind>Cluster
+        jobs = 4                # batch jobs to start, one Dask worker (one core) each
+        [options]               # keyword arguments of the cluster class
+        cores = 1
+        memory = "2GB"
+        walltime = "02:00:00"
+        queue = "debug"
+        job_script_prologue = ["source ~/venv/bin/activate"]
+
+    Each worker runs one job at a time (``cores`` = ``processes`` = 1 unless given)."""
+    from ..program import tomllib
+    try:
+        spec = tomllib.loads(Path(path).read_text())
+    except (OSError, ValueError) as exc:
+        raise SchedulerError(f"cluster spec {path}: {exc}") from None
+    try:
+        import dask_jobqueue
+    except ImportError:
+        raise SchedulerError(f"cluster spec {path}: needs dask-jobqueue (pip install .[cluster])") from None
+    kind = str(spec.get("kind", "slurm")).lower()
+    names = {k.lower().removesuffix("cluster"): k for k in dir(dask_jobqueue) if k.endswith("Cluster")}
+    if kind not in names or kind == "job":
+        raise SchedulerError(f"cluster spec {path}: kind = {kind!r}; allowed: {', '.join(sorted(set(names) - {'job'}))}")
+    unknown = set(spec) - {"kind", "jobs", "options"}
+    if unknown:
+        raise SchedulerError(f"cluster spec {path}: unknown keys {sorted(unknown)}; allowed: kind, jobs, [options]")
+    opts = {"cores": 1, "processes": 1, "memory": "2GB", **dict(spec.get("options", {}))}
+    with _sigint_ignored():
+        cluster = getattr(dask_jobqueue, names[kind])(**opts)
+    cluster.scale(jobs=int(spec.get("jobs", 1)))
+    return cluster
+
+
+# -- on a worker ------------------------------------------------------------------------------
+
+def _remote(job: Job, key: str, stop_name: str, topic: str) -> tuple:
+    """The Dask task: the job in a fresh process, watched for the study's stop event."""
+    from distributed import Event, get_worker
+    worker = get_worker()
+    stop = Event(stop_name)
+    if stop.is_set():
+        return False, None, "not started: the study was stopped"
+    worker.log_event(topic, {"start": key})
+    try:
+        return isolated(job, key, {"worker": worker.address, "worker_name": str(worker.name)}, stop.wait)
+    finally:
+        worker.log_event(topic, {"end": key})
+
+
+def isolated(job: Job, key: str, info: dict, should_stop: Callable[[float], bool] = lambda t: time.sleep(t)) -> tuple:
+    """(ok, value, error) of ``job`` run in a fresh Python process; ``should_stop(timeout)`` is
+    polled while it runs (True: SIGTERM, the job ends its chunk; killed after STOP_GRACE_S)."""
+    with tempfile.TemporaryDirectory(prefix="lammps_triax-job-") as tmp:
+        inp, out, log = Path(tmp) / "job.pkl", Path(tmp) / "result.pkl", Path(tmp) / "output.txt"
+        inp.write_bytes(pickle.dumps((job, key)))
+        env = dict(os.environ, **{ENV_WORKER: json.dumps({**info, "task": key})})
+        with open(log, "wb") as f:
+            proc = subprocess.Popen([sys.executable, "-m", __name__, str(inp), str(out)], stdin=subprocess.DEVNULL,
+                                    stdout=f, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+        try:
+            while proc.poll() is None:
+                if should_stop(POLL_S):
+                    _terminate(proc)
+        except BaseException:   # the worker itself is going: its job ends its chunk first
+            _terminate(proc)
+            raise
+        if out.exists():
+            return pickle.loads(out.read_bytes())
+        tail = log.read_text(errors="replace").strip()[-1500:]
+        code = proc.returncode
+        how = f"signal {signal.Signals(-code).name}" if code < 0 else f"exit code {code}"
+        return False, None, f"the job's process ended ({how}) without a result" + (f":\n{tail}" if tail else "")
+
+
+def _terminate(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(STOP_GRACE_S)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+# -- in the job's own process -------------------------------------------------------------------
+
+def _attempted(folder: Path, key: str) -> bool:
+    """Whether an earlier attempt of task ``key`` wrote the run folder's record."""
+    from ..io import read_json
+    try:
+        return (read_json(folder / "run.json").get("worker") or {}).get("task") == key
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
+def _watch_parent(poll: float = POLL_S) -> None:
+    """SIGTERM to this process when its parent (the worker) dies: the run ends its chunk and
+    records itself, and the folder is free for the retried task."""
+    parent = os.getppid()
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(poll)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    threading.Thread(target=watch, daemon=True, name="watch-parent").start()
+
+
+def _child(inp: str, out: str) -> int:
+    from ..io import atomic_write_bytes
+    from .runner import RunLock
+    from .signals import Terminated
+
+    def terminated(signum, frame):   # outside a run (whose runner defers it to the chunk's end)
+        raise Terminated(128 + signum)
+
+    signal.signal(signal.SIGTERM, terminated)
+    _watch_parent()
+    job, key = pickle.loads(Path(inp).read_bytes())
+    kwargs = dict(job.kwargs)
+    if job.folder is not None and _attempted(Path(job.folder), key):
+        t0 = time.monotonic()
+        while RunLock(Path(job.folder)).is_locked() and time.monotonic() - t0 < LOCK_WAIT_S:
+            time.sleep(POLL_S)
+        kwargs.update(job.retry_kwargs)
+    try:
+        res = (True, job.fn(*job.args, **kwargs), "")
+    except BaseException as exc:  # noqa: BLE001 - reported to the client, never raised on the worker
+        res = (False, None, f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=5)}")
+    try:
+        data = pickle.dumps(res)
+    except Exception as exc:  # noqa: BLE001
+        data = pickle.dumps((False, None, f"the job's result cannot be sent back: {type(exc).__name__}: {exc}"))
+    atomic_write_bytes(out, data)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(_child(*sys.argv[1:3]))
