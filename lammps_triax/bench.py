@@ -9,6 +9,9 @@
    time per particle-step (setup excluded: its first nsq neighbour build is O(N²)) and peak
    memory per particle (RSS of a separate process), 1 and 2 MPI ranks for the larger two.
 3. **Time to solution** — wall time of whole programs (``--programs``), e.g. the thesis set.
+4. **Sweep scaling** — the same sweep of 24 small runs (``sweep.run_specs``, nothing reused) in
+   this process and on 1, 2, ... local Dask workers (``engine.executor``): wall time, speed-up and
+   efficiency T1 / (k Tk) against one worker.
 
 Timings on a shared machine are noisy: compare ratios measured side by side in one run.
 ``uptime`` is recorded before and after.
@@ -333,13 +336,48 @@ def scaling(workdir: Path, reps=(1, 2, 5), steps=(4000, 1000, 200), ranks=(1, 2)
     return rows
 
 
+def sweep_specs(n_runs: int = 24, n: int = 150) -> list[RunSpec]:
+    """The scaling sweep: ``n_runs`` seeds of a small drained test (about 15,000 steps each: a
+    fast compression, gain and cap 8 /s, and 1 % of shear)."""
+    return [RunSpec(name=f"s{seed}", sample=Sample(n=n, seed=seed, mu_prep=0.3),
+                    stages=(Compress(gain=8.0, max_rate=8.0), Equilibrate(), Drained(rate=0.5, eps_a_end=0.01)),
+                    output=Output(history_every=500)) for seed in range(1, n_runs + 1)]
+
+
+def sweep_scaling(workdir: Path, workers=(1, 2), n_runs: int = 24) -> dict:
+    """Wall time of the same sweep (:func:`sweep_specs`) in this process and on each number of
+    local Dask workers, into fresh folders (nothing reused); speed-up and efficiency against one
+    worker, and the executor's cost per run (wall × workers − the runs' own time, per run)."""
+    from .engine.executor import Executor
+    from .sweep import run_specs
+    specs = sweep_specs(n_runs)
+    rows = []
+    for k in (0, *workers):   # 0: in this process, one run after the other
+        t0 = time.perf_counter()
+        with Executor(max(k, 1), local=k > 0, say=lambda s: None, progress=False):
+            res = run_specs(specs, workdir / f"workers{k}", jobs=max(k, 1), reuse=False)
+        wall = time.perf_counter() - t0
+        runs = sum(r.wall_s for r in res)
+        rows.append({"workers": k or "in-process", "wall_s": wall, "complete": sum(r.ok for r in res),
+                     "runs_wall_s": runs, "overhead_per_run_s": (wall * max(k, 1) - runs) / len(specs)})
+        print(f"sweep scaling: {len(specs)} runs, {rows[-1]['workers']} worker(s): {wall:.1f} s wall "
+              f"({rows[-1]['complete']} complete)")
+    one = next(r for r in rows if r["workers"] == 1)["wall_s"]
+    for r in rows:
+        if r["workers"] != "in-process":
+            r["speedup"] = one / r["wall_s"]
+            r["efficiency"] = r["speedup"] / r["workers"]
+    return {"runs": len(specs), "n": specs[0].sample.n, "rows": rows}
+
+
 def time_to_solution(programs: list[Path], out: Path, jobs: int = 2, inertial_number: Optional[float] = None,
-                     fast: bool = False) -> dict:
+                     fast: bool = False, scheduler: Optional[str] = None) -> dict:
     """Wall time of the programs run as one command (``lammps-triax run PROGRAMS... --jobs``, all
     runs and density calibrations in one pool), optionally at a target inertial number; with the
     worker time each program's runs and the calibrations took (from run.json), to show where it goes."""
     extra = ["--inertial-number", str(inertial_number)] if inertial_number else []
     extra += ["--fast"] if fast else []
+    extra += ["--scheduler", scheduler] if scheduler else []
     cmd = [sys.executable, "-m", "lammps_triax", "run", *map(str, programs), "--out", str(out), "--jobs", str(jobs),
            "--quiet", "--force", *extra]
     t0 = time.perf_counter()
@@ -369,7 +407,7 @@ def time_to_solution(programs: list[Path], out: Path, jobs: int = 2, inertial_nu
 
 def run_bench(out: Path, sections=("per_step", "scaling"), steps: int = 20000, repeats: int = 3,
               programs: Optional[list[Path]] = None, jobs: int = 2, neigh=("nsq", "bin"),
-              inertial_number: Optional[float] = None, fast: bool = False) -> dict:
+              inertial_number: Optional[float] = None, fast: bool = False, scheduler: Optional[str] = None) -> dict:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     result = {"machine": machine(), "uptime_before": _uptime(),
@@ -394,7 +432,8 @@ def run_bench(out: Path, sections=("per_step", "scaling"), steps: int = 20000, r
                       f"{r.get('setup_s', float('nan')):.2f} s")
         if "tts" in sections and programs:
             result["time_to_solution"] = time_to_solution(programs, work / "tts", jobs=jobs,
-                                                          inertial_number=inertial_number, fast=fast)
+                                                          inertial_number=inertial_number, fast=fast,
+                                                          scheduler=scheduler)
             r = result["time_to_solution"]
             for g, v in r["per_program_worker_s"].items():
                 print(f"time to solution: {g}: {v['complete']} of {v['runs']} runs complete, {v['run_wall_s'] / 60:.1f} "
@@ -403,11 +442,18 @@ def run_bench(out: Path, sections=("per_step", "scaling"), steps: int = 20000, r
             from .engine.batch import program_paths
             print(f"time to solution: {len(program_paths(programs))} programs in one command, {r['wall_s'] / 60:.1f} min wall with "
                   f"--jobs {r['jobs']} (exit {r['returncode']})")
+        if "sweep_scaling" in sections:
+            result["sweep_scaling"] = sweep_scaling(work / "sweep_scaling", workers=tuple(range(1, jobs + 1)))
+            for r in result["sweep_scaling"]["rows"]:
+                if "efficiency" in r:
+                    print(f"sweep scaling: {r['workers']} worker(s): speed-up {r['speedup']:.2f}, "
+                          f"efficiency {100 * r['efficiency']:.0f} %")
     result["uptime_after"] = _uptime()
     # sections not run this time keep their earlier figures (each with the uptime it was taken at)
     old = read_json(out / "bench.json") if (out / "bench.json").exists() else {}
     taken = {**old.get("taken", {}), **{sec: {"uptime_before": result["uptime_before"], "uptime_after": result["uptime_after"]}
-                                        for sec in ("per_step", "profile", "scaling", "time_to_solution") if sec in result}}
+                                        for sec in ("per_step", "profile", "scaling", "time_to_solution",
+                                                    "sweep_scaling") if sec in result}}
     result = {**old, **result, "taken": taken}
     atomic_write_json(out / "bench.json", result)
     print(f"wrote {out / 'bench.json'}")
@@ -427,15 +473,18 @@ def _print_per_step(r: dict) -> None:
 def add_cli(sub) -> None:
     b = sub.add_parser("bench", help="benchmarks (per-step cost vs YADE, scaling, time to solution); writes bench.json")
     b.add_argument("--out", type=Path, default=Path("analysis/bench"))
-    b.add_argument("--sections", nargs="*", default=["per_step", "scaling"], choices=["per_step", "profile", "scaling", "tts"])
+    b.add_argument("--sections", nargs="*", default=["per_step", "scaling"], choices=["per_step", "profile", "scaling", "tts", "sweep_scaling"])
     b.add_argument("--steps", type=int, default=20000)
     b.add_argument("--repeats", type=int, default=3)
     b.add_argument("--programs", nargs="*", type=Path, default=None,
                    help="programs (files or folders) for the time-to-solution section, run as one command")
-    b.add_argument("--jobs", type=int, default=2)
+    b.add_argument("--jobs", type=int, default=2,
+                   help="workers of the time-to-solution run; the sweep scaling runs on 1 .. JOBS local workers")
+    from .cli import add_scheduler_option
+    add_scheduler_option(b)
     b.add_argument("--neigh", nargs="+", default=["nsq", "bin"], choices=["nsq", "bin"],
                    help="neighbour-list styles of the scaling section")
     b.add_argument("--inertial-number", type=float, default=None, help="time-to-solution runs at this target I")
     b.add_argument("--fast", action="store_true", help="time-to-solution runs with 'run --fast' (the checked I)")
     b.set_defaults(func=lambda a: run_bench(a.out, a.sections, a.steps, a.repeats, a.programs, a.jobs, a.neigh,
-                                            a.inertial_number, a.fast) and 0)
+                                            a.inertial_number, a.fast, a.scheduler) and 0)

@@ -115,8 +115,9 @@ def main(argv=None) -> int:
         return 128 + (signal.SIGTERM if isinstance(exc, Interrupted) else signal.SIGINT)
     except Exception as exc:  # noqa: BLE001 - one clear line for run failures, traceback with -X dev
         from .engine.driver import RunFailed
+        from .engine.executor import JobFailed
         from .engine.runner import RunFolderError
-        if isinstance(exc, (RunFailed, RunFolderError, FileNotFoundError)):
+        if isinstance(exc, (RunFailed, RunFolderError, JobFailed, FileNotFoundError)):
             print(f"lammps-triax: error: {exc}", file=sys.stderr)
             return 1
         raise

@@ -228,6 +228,14 @@ def compress_series(spec: RunSpec, mu: float, pressures, store: Store, say: Call
     return rows
 
 
+def compress_cached(spec: RunSpec, mu: float, pressures, cache_dir=None, say: Callable = lambda s: None) -> list:
+    """:func:`compress_series` into the cache folder ``cache_dir`` (an executor job: it takes the
+    folder, not a :class:`Store`)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return compress_series(spec, mu, pressures, Store(spec, cache_dir), say)
+
+
 def e0_at(spec: RunSpec, mu: float, p: float, store: Store, say: Callable = lambda s: None) -> float:
     """Void ratio after compressing the run's cloud with μ_prep = μ to p (the run's first stage)."""
     return compress_series(spec, mu, [p], store, say)[0]["e"]
@@ -442,6 +450,14 @@ def _limits_cli(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     # default: beside the output folder, where 'lammps-triax run ... --out' keeps it (runs/_preparation)
     cache = Path(args.cache) if args.cache else out.parent / "_preparation"
+    # every compression first, in parallel where --jobs or --scheduler give workers; then the table from the cache
+    from .engine.executor import Executor, Job
+    with Executor(args.jobs, args.scheduler) as ex:
+        here = {"say": lambda s: print(s, flush=True)} if ex.inline else {}
+        jobs = [Job(compress_cached, (spec, mu, list(settings.curve), cache), here, label=f"{spec.name}_mu{mu:g}")
+                for spec in specs for mu in (settings.mu_dense, settings.mu_loose)
+                if Store(spec, cache).find(mu, settings.curve) is None]
+        ex.run_all(jobs, "a compression", desc="compressions")
     results = []
     for spec in specs:
         print(f"{spec.name}: {spec.sample.n} spheres, {spec.sample.boundary}, seed {spec.sample.seed}", flush=True)
@@ -470,6 +486,9 @@ def add_cli(subparsers) -> None:
     p.add_argument("--curve", type=float, nargs="+", default=list(LimitSettings.curve),
                    help="compression curve pressures, Pa, starting at --p (default 100e3 ... 400e3)")
     p.add_argument("--out", type=Path, default=Path("runs/limits"), help="folder for limits.csv and the figure")
+    p.add_argument("--jobs", type=int, default=1, help="compressions in parallel (local Dask worker processes)")
+    from .cli import add_scheduler_option
+    add_scheduler_option(p)
     p.add_argument("--cache", type=Path, default=None,
                    help="preparation cache (default OUT/../_preparation, the one 'lammps-triax run --out' uses)")
     p.set_defaults(func=_limits_cli)

@@ -557,11 +557,9 @@ class Study:
                 jobs.append(Job(resolve_targets, (spec,), {"cache_dir": self.runs / "preparation", "settings": settings,
                                                            "mu_max": o.mu_grid[-1]}, label=f"{t.id}_s{seed}"))
         with using(o.jobs, o.scheduler, say=self.log) as ex:   # (the cache's locks keep shared compressions single)
-            outs = ex.run(jobs, desc="calibrations")
-        for (t, seed), out in zip([(t, s) for t in self.tests for s in seeds], outs):
-            if not out.ok:
-                raise RuntimeError(f"{out.job.label}: the density calibration failed: {out.error.splitlines()[0]}")
-            t.mu_by_seed[seed] = out.value.sample.mu_prep
+            specs = ex.run_all(jobs, "the density calibration", desc="calibrations")
+        for (t, seed), spec in zip([(t, s) for t in self.tests for s in seeds], specs):
+            t.mu_by_seed[seed] = spec.sample.mu_prep
         for t in self.tests:
             t.mu_prep = float(np.mean(list(t.mu_by_seed.values())))
 

@@ -158,13 +158,6 @@ def _copy(source: Path, spec: RunSpec, folder: Path, force: bool, resume: bool) 
     return spec.name, "complete", f"the same run as {source.parent.name}/{source.name}, copied"
 
 
-def _compress(spec: RunSpec, mu: float, pressures: list, cache: Path, say=lambda s: None) -> None:
-    from ..preparation import Store, compress_series
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        compress_series(spec, mu, pressures, Store(spec, cache), say)
-
-
 def _resolve_and_run(spec: RunSpec, folder: Path, cache: Path, force: bool, resume: bool, progress: bool = False,
                      say=lambda s: None) -> tuple[str, str, str]:
     if _has_target(spec):
@@ -191,7 +184,7 @@ def _schedule(work: list, out: Path, cache: Path, ex: Executor, force: bool, res
     Each run's search depends only on its own cloud and target, so it finds the same μ_prep
     wherever and beside whatever it runs.
     """
-    from ..preparation import Store, calibrate, shared_compressions
+    from ..preparation import Store, calibrate, compress_cached, shared_compressions
     here = {"say": say} if ex.inline else {}   # (a worker's output goes nowhere)
     targeted = [s for _, s in work if _has_target(s)]
     shared, seen = [], set()
@@ -201,11 +194,8 @@ def _schedule(work: list, out: Path, cache: Path, ex: Executor, force: bool, res
             k = (store.key, mu, tuple(ps))
             if k not in seen and store.find(mu, ps) is None:
                 seen.add(k)
-                shared.append(Job(_compress, (spec, mu, ps, cache), here, label=f"prep_{spec.name}_mu{mu:g}"))
-    bad = [o for o in ex.run(shared, desc="runs") if not o.ok]
-    if bad:
-        raise RunFailed(None, f"{bad[0].job.label}, a compression of the density calibrations: "
-                              f"{bad[0].error.splitlines()[0]}")
+                shared.append(Job(compress_cached, (spec, mu, ps, cache), here, label=f"prep_{spec.name}_mu{mu:g}"))
+    ex.run_all(shared, "a compression of the density calibrations")
     for spec in targeted:   # the reachability check reads the cache: no compression
         s = spec.sample
         calibrate(spec, target_rd=s.target_rd, target_e0=s.target_e0, cache_dir=cache, check_only=True)

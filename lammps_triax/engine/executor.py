@@ -5,7 +5,8 @@ Where the jobs run (:class:`Executor`):
 
 * ``jobs`` 1 and no scheduler: here, one after the other (a plain ``lammps-triax run``; under
   ``mpirun`` every rank runs them);
-* ``jobs`` N > 1: an embedded ``LocalCluster`` of N worker processes, one thread each, on 127.0.0.1;
+* ``jobs`` N > 1: an embedded cluster (:class:`LocalWorkers`) of N worker processes, one thread
+  each, on 127.0.0.1;
 * ``scheduler="tcp://HOST:PORT"`` (``--scheduler``, or the environment variable
   ``LAMMPS_TRIAX_SCHEDULER``): a running Dask scheduler and its workers, which must see the run
   folders under the same path (a shared file system);
@@ -26,8 +27,8 @@ let go of the folder's lock and continues the run from its last completed stage 
 Stop: SIGINT (Ctrl-C) or SIGTERM of the client sets a Dask ``Event`` that every task watches;
 each sends SIGTERM to its job's process, which ends its chunk (``numerics.check_every`` steps)
 and records its run ``failed`` with the reason, resumable with ``--resume``.  Jobs that have not
-started are cancelled.  The worker processes ignore the terminal's SIGINT and the jobs' processes
-run in their own sessions, so only this path stops them.
+started are cancelled.  The local worker processes and the jobs' processes run in their own
+sessions (the terminal's SIGINT does not reach them), so only this path stops them.
 
 Progress: one display per executor (a whole study, however many batches it submits): jobs done,
 running and failed, with an ETA; the scheduler and dashboard addresses are printed when a cluster
@@ -66,6 +67,10 @@ POLL_S = 0.5
 
 class SchedulerError(SpecError):
     """The scheduler or cluster spec given cannot be used (before any run starts)."""
+
+
+class JobFailed(RuntimeError):
+    """A job that the rest of a study needs failed (:meth:`Executor.run_all`)."""
 
 
 class Interrupted(KeyboardInterrupt):
@@ -128,7 +133,7 @@ class Executor:
         self.jobs = check_jobs(jobs)
         env = os.environ.get(ENV_SCHEDULER) or None
         self.scheduler = scheduler if scheduler is not None else env
-        self.local = local or self.scheduler == "local"   # a LocalCluster even for one worker (the bench)
+        self.local = local or self.scheduler == "local"   # the embedded cluster even for one worker (the bench)
         self.say = say
         self.progress = progress
         self.client = None
@@ -163,14 +168,14 @@ class Executor:
                 self.client.close(timeout=10)
         with contextlib.suppress(Exception):
             if self.cluster is not None:
-                self.cluster.close(timeout=30)
+                self.cluster.close(timeout=30)   # (LocalWorkers or a dask-jobqueue cluster)
         self.client = self.cluster = None
 
     def _start(self) -> None:
         from distributed import Client
         target = self.scheduler
         if target in (None, "local"):
-            self.cluster = _local_cluster(self.jobs)
+            self.cluster = LocalWorkers(self.jobs)
             what = f"local Dask cluster of {self.jobs} worker processes"
         elif Path(target).suffix == ".toml":
             self.cluster = jobqueue_cluster(Path(target))
@@ -178,10 +183,15 @@ class Executor:
         else:
             what = f"Dask scheduler {target}"
         try:
-            self.client = Client(self.cluster if self.cluster is not None else target, timeout="30s")
+            if isinstance(self.cluster, LocalWorkers):
+                self.client = Client(self.cluster.scheduler, timeout="30s")
+                self.client.wait_for_workers(self.jobs, timeout=120)
+            else:
+                self.client = Client(self.cluster if self.cluster is not None else target, timeout="30s")
         except (OSError, TimeoutError, ValueError) as exc:
+            tail = self.cluster.log_tail() if isinstance(self.cluster, LocalWorkers) else ""
             self.close()
-            raise SchedulerError(f"cannot reach the {what}: {exc}") from None
+            raise SchedulerError(f"cannot reach the {what}: {exc}" + (f"\n{tail}" if tail else "")) from None
         self.client.subscribe_topic(self.topic, self._event)
         dash = self.client.dashboard_link if _has_bokeh() else "none (pip install bokeh)"
         self._say(f"{what}: scheduler {self.client.scheduler.address}, dashboard {dash}")
@@ -233,6 +243,14 @@ class Executor:
                 self._stop(stop, list(pending.values()))
                 raise
         return outs
+
+    def run_all(self, jobs: Sequence[Job], what: str, desc: str = "runs") -> list:
+        """The jobs' values, in order; JobFailed naming the first job that failed."""
+        outs = self.run(jobs, desc=desc)
+        for o in outs:
+            if not o.ok:
+                raise JobFailed(f"{o.job.label}: {what} failed: {o.error.splitlines()[0] if o.error else 'no reason'}")
+        return [o.value for o in outs]
 
     def _stop(self, stop: str, pending: list) -> None:
         """Ask every running job to end its chunk and record its run; cancel the others."""
@@ -321,7 +339,7 @@ def _sigterm_raises():
 
 @contextlib.contextmanager
 def _sigint_ignored():
-    """Processes started in the block inherit SIGINT ignored (a spawned Python keeps it so): the
+    """Processes started in the block inherit SIGINT ignored (a started Python keeps it so): the
     terminal's Ctrl-C reaches the client only, which stops the jobs in order."""
     if threading.current_thread() is not threading.main_thread():
         yield
@@ -341,14 +359,49 @@ def _has_bokeh() -> bool:
     return True
 
 
-def _local_cluster(n: int):
-    from distributed import LocalCluster
-    with _sigint_ignored():
-        # memory_limit 0: the runs live in the jobs' processes, not in the worker (whose monitor
-        # would otherwise restart it at a fraction of the machine's memory)
-        return LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                            scheduler_port=0, dashboard_address=":0" if _has_bokeh() else None,
-                            memory_limit=0)
+class LocalWorkers:
+    """The embedded cluster: a scheduler in this process and ``n`` ``dask worker`` processes (a
+    nanny and one single-threaded worker each) on 127.0.0.1.
+
+    The workers are started as commands, not forked or spawned from this process, so a script
+    without a ``__main__`` guard works; they run in their own sessions (the terminal's Ctrl-C
+    reaches this process only, which stops the jobs in order) and end by themselves 60 s after
+    losing the scheduler (this process killed outright)."""
+
+    def __init__(self, n: int):
+        from distributed import LocalCluster
+        self._tmp = tempfile.TemporaryDirectory(prefix="lammps_triax-workers-")
+        self.log = Path(self._tmp.name) / "workers.log"
+        self.scheduler = LocalCluster(n_workers=0, host="127.0.0.1", scheduler_port=0,
+                                      dashboard_address=":0" if _has_bokeh() else None)
+        cmd = [sys.executable, "-m", "dask", "worker", self.scheduler.scheduler_address, "--nworkers", "1",
+               "--nthreads", "1", "--host", "127.0.0.1", "--no-dashboard", "--death-timeout", "60",
+               # no memory limit: the runs live in the jobs' processes, not in the worker (whose
+               # monitor would otherwise restart it at a fraction of the machine's memory)
+               "--memory-limit", "0"]
+        with open(self.log, "ab") as log:
+            self.procs = [subprocess.Popen(cmd + ["--name", f"local-{i}"], stdin=subprocess.DEVNULL, stdout=log,
+                                           stderr=subprocess.STDOUT, start_new_session=True) for i in range(n)]
+
+    def log_tail(self) -> str:
+        with contextlib.suppress(OSError):
+            return self.log.read_text(errors="replace")[-1500:]
+        return ""
+
+    def close(self, timeout: float = 30) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                p.terminate()   # the worker closes its nanny and its worker process
+        t0 = time.monotonic()
+        for p in self.procs:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                p.wait(max(timeout - (time.monotonic() - t0), 0.1))
+            if p.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+        self.scheduler.close()
+        self._tmp.cleanup()
 
 
 def jobqueue_cluster(path: Path):
