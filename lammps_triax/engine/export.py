@@ -108,7 +108,8 @@ _SLURM = """#!/bin/bash
 #SBATCH --ntasks=4
 #SBATCH --time=04:00:00
 set -euo pipefail
-cd "$(dirname "$0")"
+# sbatch runs a copy of this script from its spool folder: the decks are where it was submitted
+cd "${{SLURM_SUBMIT_DIR:-$(dirname "$0")}}"
 line=$(sed -n "${{SLURM_ARRAY_TASK_ID}}p" jobs.txt)
 run=${{line%% *}}
 cd "$run"
