@@ -18,31 +18,19 @@ from pathlib import Path
 import psutil
 import pytest
 
-from conftest import ROOT, with_fast_compress
+from conftest import ROOT
+from test_resume import PROGRAM as RESUME_PROGRAM
 
 pytest.importorskip("distributed")
 
-PROGRAM = with_fast_compress(textwrap.dedent("""
-    name = "two"
-    [sample]
-    n = 150
-    mu_prep = 0.3
-    [output]
-    history_every = 500
-    [[stages]]
-    kind = "compress"
-    [[stages]]
-    kind = "equilibrate"
-    [[stages]]
-    kind = "drained"
-    rate = 0.25
-    eps_a_end = 0.04
+#: test_resume's program (150 spheres, a shear of 42,000 steps) as two runs, seeds 1 and 2
+PROGRAM = RESUME_PROGRAM.replace('name = "kr"', 'name = "two"') + textwrap.dedent("""
     [[runs]]
     name = "a"
     [[runs]]
     name = "b"
     sample = { seed = 2 }
-"""))
+""")
 RUNS = ("a", "b")
 ENV = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])))
 ENV.pop("LAMMPS_TRIAX_SCHEDULER", None)
