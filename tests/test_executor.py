@@ -183,15 +183,15 @@ def test_killed_worker_is_replaced_and_the_run_resumes(base, reference, dask_clu
     assert not alive(first["pid"])
 
 
-def _interrupt_both(cmd, out: Path, sig, group: bool):
-    """Start ``cmd`` (two runs), send ``sig`` once both shear; returns (rc, output, wall to exit,
-    run processes and the client's descendants, as they were)."""
+def _interrupt_both(cmd, out: Path, sig, group: bool, runs=RUNS):
+    """Start ``cmd``, send ``sig`` once its ``runs`` (folders in ``out``) shear; returns (rc,
+    output, wall to exit, run processes); fails unless every process the command started ends."""
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=ENV,
                             start_new_session=True)
     kids = []
     try:
-        wait_for(lambda: all(shear_rows(out / r) >= 2 for r in RUNS), 180, "both shear stages", proc)
-        pids = [record(out / r)["worker"]["pid"] for r in RUNS]
+        wait_for(lambda: all(shear_rows(out / r) >= 2 for r in runs), 180, "the shear stages", proc)
+        pids = [record(out / r)["worker"]["pid"] for r in runs]
         kids = psutil.Process(proc.pid).children(recursive=True)
         t0 = time.monotonic()
         os.killpg(proc.pid, sig) if group else proc.send_signal(sig)
@@ -226,6 +226,21 @@ def test_ctrl_c_of_run_jobs_stops_the_workers_and_leaves_the_runs_resumable(base
     for r in RUNS:
         assert (out / "two" / r / "history.csv").read_bytes() == reference[r], r
         assert [x["from_stage"] for x in record(out / "two" / r)["resumes"]] == [3]
+
+
+def test_ctrl_c_of_a_serial_run_stops_it_at_the_end_of_its_chunk(base, reference):
+    """Without a cluster the run is in the command's process: Ctrl-C is deferred to the end of the
+    chunk (a KeyboardInterrupt inside the kinematics callback would be swallowed by ctypes and the
+    run would complete), the run is failed with the reason, one line; --resume completes it."""
+    out = base / "serial_ctrl_c"
+    rc, output, wall, _ = _interrupt_both(cli("run", base / "two.toml", "--out", out, "--only", "a", "--quiet"),
+                                          out / "two", signal.SIGINT, group=True, runs=("a",))
+    assert rc == 130 and output.strip() == "lammps-triax: interrupted; resume with --resume", output[-3000:]
+    rec = record(out / "two" / "a")
+    assert rec["status"] == "failed" and rec["reason"] == "interrupted (SIGINT / Ctrl-C)" and wall < 30
+    res = subprocess.run(cli("run", base / "two.toml", "--out", out, "--only", "a", "--quiet", "--resume"),
+                         capture_output=True, text=True, env=ENV, timeout=300)
+    assert res.returncode == 0 and (out / "two" / "a" / "history.csv").read_bytes() == reference["a"], res.stderr
 
 
 SWEEP = """
