@@ -111,7 +111,9 @@ def main(argv=None) -> int:
         return 2
     except KeyboardInterrupt as exc:   # Ctrl-C, or SIGTERM while a cluster runs (executor.Interrupted)
         from .engine.executor import Interrupted
-        print("lammps-triax: interrupted; resume with --resume", file=sys.stderr)
+        # (the other many-run commands reuse complete runs and continue the others by themselves)
+        again = "resume with --resume" if args.command == "run" else "the same command continues its runs"
+        print(f"lammps-triax: interrupted; {again}", file=sys.stderr)
         return 128 + (signal.SIGTERM if isinstance(exc, Interrupted) else signal.SIGINT)
     except Exception as exc:  # noqa: BLE001 - one clear line for run failures, traceback with -X dev
         from .engine.driver import RunFailed

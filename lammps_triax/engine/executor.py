@@ -224,8 +224,9 @@ class Executor:
         keys = [f"{_safe(job.label) or 'job'}-{uuid.uuid4().hex[:10]}" for job in jobs]
         stop = f"{self.topic}-stop"
         with _sigterm_raises():
-            futs = [self.client.submit(_remote, job, key, stop, self.topic, key=key, pure=False)
-                    for job, key in zip(jobs, keys)]
+            # in the order given (a scheduler would otherwise start independent tasks in any order)
+            futs = [self.client.submit(_remote, job, key, stop, self.topic, key=key, pure=False, priority=len(jobs) - i)
+                    for i, (job, key) in enumerate(zip(jobs, keys))]
             outs: list = [None] * len(jobs)
             pending = dict(enumerate(futs))
             try:
