@@ -276,9 +276,10 @@ class Executor:
             return None
         if self._bar is None:
             from tqdm.auto import tqdm
-            self._bar = tqdm(total=0, desc=desc, unit="job", disable=None, dynamic_ncols=True)
-        self._bar.total += n
-        self._bar.refresh()
+            self._bar = tqdm(total=n, desc=desc, unit="job", disable=None, dynamic_ncols=True)
+        else:   # one display for the whole study: a later batch adds to its total
+            self._bar.total += n
+            self._bar.refresh()
         return self._bar
 
     def _show(self, bar, keys) -> None:
