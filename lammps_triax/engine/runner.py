@@ -39,7 +39,7 @@ from typing import Optional
 
 from .. import __version__
 from .._mpi import mpi_rank_size
-from ..io import atomic_write_json, atomic_write_text, read_json
+from ..io import atomic_write_bytes, atomic_write_json, atomic_write_text, read_json
 from ..specs import RunSpec
 from .driver import LammpsSession, RunFailed
 from .plan import RunPlan, build_plan, cloud_data_text, prep_friction, write_cloud_data
@@ -246,30 +246,136 @@ def _read_record(folder: Path) -> Optional[dict]:
         raise RunFolderError(f"{path} is not valid JSON; use --force to start the run again") from None
 
 
+#: where a forced rerun keeps the run it replaces until it completes itself
+REPLACED = "previous_run"
+
+
+def _run_file(p: Path) -> bool:
+    """One of the files a run writes (what :func:`_clean` removes and a forced rerun sets aside)."""
+    return p.is_file() and (p.name in RUN_FILES or p.suffix == ".restart" or p.name.startswith("dump.")
+                            or (p.name.startswith(".") and p.name.endswith(".tmp")) or _is_stage_file(p.name))
+
+
+def foreign_files(folder: Path) -> list[str]:
+    """Run outputs (history, restarts, dumps) in a folder that has no run.json to say what they are."""
+    if not folder.is_dir() or (folder / "run.json").exists():
+        return []
+    return sorted(p.name for p in folder.iterdir() if p.is_file() and (
+        p.name == "history.csv" or p.suffix == ".restart" or p.name.startswith("dump.")))
+
+
+def _set_aside(folder: Path, previous: Optional[dict], force: bool) -> None:
+    """Before a run from stage 1: with ``force``, move a complete run (or foreign data) into
+    ``folder/previous_run``, so that a rerun killed before it completes loses neither; anything
+    else of an earlier attempt (failed, interrupted, a forced rerun's own start) is removed, and
+    a complete run set aside earlier stays."""
+    if not folder.exists():
+        return
+    aside = folder / REPLACED
+    keep = force and (previous.get("status") == "complete" if previous is not None
+                      else bool(foreign_files(folder)) and not aside.exists())
+    if not keep:
+        _clean(folder)
+        return
+    import shutil
+    if aside.exists():           # an older replaced run: the current one is newer and complete
+        shutil.rmtree(aside)
+    tmp = folder / f".{REPLACED}.tmp"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    for p in list(folder.iterdir()):
+        if _run_file(p):
+            os.rename(p, tmp / p.name)
+    os.rename(tmp, aside)
+
+
+def drop_replaced(folder: Path) -> None:
+    """The new run is complete: the run it replaced (:func:`_set_aside`) is no longer needed."""
+    import shutil
+    shutil.rmtree(Path(folder) / REPLACED, ignore_errors=True)
+
+
+def history_digest(folder: Path) -> dict:
+    """Size and SHA-1 of history.csv now (at the end of a stage): what resume checks the file against."""
+    data = (folder / "history.csv").read_bytes() if (folder / "history.csv").exists() else b""
+    return {"history_bytes": len(data), "history_sha1": hashlib.sha1(data).hexdigest()}
+
+
+def intact_stages(folder: Path, stages: list[dict]) -> tuple[int, str]:
+    """How many of the completed ``stages`` still have their history.csv rows, byte for byte
+    (each stage record's ``history_bytes`` / ``history_sha1``), and what is wrong after them ("" if
+    nothing).  Stages recorded without a digest (runs of older versions) count as intact when the
+    file starts with its header."""
+    path = folder / "history.csv"
+    data = path.read_bytes() if path.exists() else None
+    for k, st in enumerate(stages):
+        what = f"the rows of stage {st['index']} ({st['label']})"
+        if data is None:
+            return k, "history.csv is missing"
+        if "history_sha1" not in st:
+            if not data.startswith(b"step,"):
+                return k, "history.csv has lost its header line"
+            continue
+        if len(data) < st["history_bytes"]:
+            return k, f"history.csv is shorter than {what} ({len(data)} < {st['history_bytes']} bytes)"
+        if hashlib.sha1(data[:st["history_bytes"]]).hexdigest() != st["history_sha1"]:
+            return k, f"{what} in history.csv were changed"
+    return len(stages), ""
+
+
 def _start_point(folder: Path, spec: RunSpec, previous: Optional[dict], force: bool,
                  resume: bool) -> tuple[Optional[int], list[dict]]:
-    """Where to start: (first stage to run, completed stage records); (None, []) means skip (complete)."""
-    if previous is None or force:
+    """Where to start: (first stage to run, completed stage records); (None, []) means skip (complete).
+
+    Completed stages whose history.csv rows were lost or changed (:func:`intact_stages`) are run
+    again from the restart before them (stage 1 from the cloud): a run is never continued, or
+    skipped as complete, over a headerless or gapped history."""
+    if previous is None:
+        foreign = foreign_files(folder)
+        if (folder / REPLACED).is_dir():     # a forced rerun killed before its first record
+            if not (force or resume):
+                raise RunFolderError(f"{folder} holds a forced rerun interrupted before it started; use --resume "
+                                     f"or --force to run it; the complete run it replaces is kept in "
+                                     f"{folder / REPLACED}")
+            return 1, []
+        if foreign and not force:
+            raise RunFolderError(f"{folder} holds run files but no run.json ({', '.join(foreign[:3])}"
+                                 f"{', ...' if len(foreign) > 3 else ''}): they are not a run of this package's "
+                                 f"and are not overwritten; move them away, or use --force (which keeps them in "
+                                 f"{REPLACED}/ until the new run completes)")
+        return 1, []
+    if force:
         return 1, []
     status = previous.get("status")
     state = "interrupted" if status == "running" else status
     changes = _spec_changes(previous.get("spec"), spec.to_dict())
+    done = [s for s in previous.get("stages", []) if s.get("complete")]
     if status == "complete":
         if not resume:
             raise RunFolderError(f"{folder} holds a complete run; use --force to overwrite or --resume to skip it")
         if changes:
             raise RunFolderError(f"{folder} holds a complete run of another spec (changed: {', '.join(changes[:5])}); "
                                  "use --force to overwrite it or another output folder")
-        return None, []
-    if not resume:
+        if not intact_stages(folder, done)[1]:
+            return None, []
+        state = "complete but damaged"
+    elif not resume:
         why = f" ({previous.get('reason')})" if previous.get("reason") else ""
-        raise RunFolderError(f"{folder} holds a {state} run{why}; use --resume to continue it or --force to start again")
+        kept = f"; the complete run it replaces is kept in {folder / REPLACED}" if (folder / REPLACED).is_dir() else ""
+        raise RunFolderError(f"{folder} holds a {state} run{why}; use --resume to continue it or --force to "
+                             f"start again{kept}")
     if changes:
         raise RunFolderError(f"{folder} holds a {state} run of another spec (changed: {', '.join(changes[:5])}); "
                              "--resume continues only the same spec: use --force to start again")
-    done = [s for s in previous.get("stages", []) if s.get("complete")]
     while done and not (folder / done[-1]["restart"]).exists():
         done.pop()
+    k, why = intact_stages(folder, done)
+    if why:
+        import warnings
+        warnings.warn(f"{folder}: {why}; stage {k + 1} and after are run again from "
+                      + (f"the restart of stage {k}" if k else "the start") + " (the same rows, bit for bit)",
+                      stacklevel=3)
+        done = done[:k]
     return len(done) + 1, done
 
 
@@ -399,8 +505,8 @@ def run_spec(spec: RunSpec, folder, force: bool = False, resume: bool = False, p
         if start_stage == 1 and first_stage_from is not None:
             source, why_not = first_stage_source(plan, first_stage_from)
         if start_stage == 1:
-            if rank == 0:
-                _clean(folder)
+            if rank == 0:   # a forced rerun keeps a complete run (or foreign data) aside until it completes
+                _set_aside(folder, previous, force)
             record = {"name": spec.name, "status": "running", "reason": None, "started": now,
                       "spec": spec.to_dict(), "seed": spec.sample.seed, "plan": plan_record(plan),
                       "first_stage_key": first_stage_key(plan),
@@ -411,7 +517,7 @@ def run_spec(spec: RunSpec, folder, force: bool = False, resume: bool = False, p
                                                      "previous_status": previous.get("status"),
                                                      "previous_reason": previous.get("reason")})
             if rank == 0:
-                _prepare_resume(folder, plan, start_stage, int(done_stages[-1]["end_step"]))
+                _prepare_resume(folder, plan, start_stage, done_stages[-1])
         if source is not None:   # stage 1 is another run's (a calibration's compression, a sweep's run): start after it
             if rank == 0:
                 write_cloud_data(folder / "cloud.data", plan)
@@ -444,7 +550,7 @@ def run_spec(spec: RunSpec, folder, force: bool = False, resume: bool = False, p
                 record["stages"].append({"index": res.index, "label": res.label, "kind": stage.kind,
                                          "steps": res.steps, "end_step": session.step(), "wall_s": res.wall_s,
                                          "complete": True, "restart": f"stage{stage.index}_{stage.label}.restart",
-                                         **res.state})
+                                         **res.state, **(history_digest(folder) if rank == 0 else {})})
                 if stage.index == 1 and rank == 0:   # what a run that starts from this one copies
                     session.lmp.flush_buffers()   # (LAMMPS' log)
                     record["stage1_sizes"] = _sizes(folder)
@@ -469,6 +575,7 @@ def run_spec(spec: RunSpec, folder, force: bool = False, resume: bool = False, p
             except Exception as exc:  # noqa: BLE001 - a summary must not turn a complete run into a failure
                 record["summary"] = {"error": f"{type(exc).__name__}: {exc}"}
             write()
+            drop_replaced(folder)   # the new run is complete: the one it replaced may go
         return record
 
 
@@ -497,18 +604,26 @@ def copy_run(source, spec: RunSpec, folder, force: bool = False, resume: bool = 
         start, _ = _start_point(folder, spec, previous, force, resume)
         if start is None:
             return previous
-        _clean(folder)
+        _set_aside(folder, previous, force)
         for p in source.iterdir():
             if p.is_file() and p.name not in (".lock", "run.json"):
                 shutil.copyfile(p, folder / p.name)
         out = dict(rec, name=spec.name, spec=spec.to_dict(), copied_from=str(source))
         atomic_write_json(folder / "run.json", out)
+        drop_replaced(folder)
     return out
 
 
-def _prepare_resume(folder: Path, plan: RunPlan, start_stage: int, last_step: int) -> None:
-    """Drop what the interrupted stage (and any later one) left behind."""
-    truncate_history(folder / "history.csv", start_stage, last_step)
+def _prepare_resume(folder: Path, plan: RunPlan, start_stage: int, last_done: dict) -> None:
+    """Drop what the interrupted stage (and any later one) left behind: history.csv back to the
+    bytes it held at the end of the last completed stage (by its title line and step for runs
+    recorded without them)."""
+    path = folder / "history.csv"
+    if "history_bytes" in last_done:
+        with open(path, "rb") as f:
+            atomic_write_bytes(path, f.read(last_done["history_bytes"]))
+    else:
+        truncate_history(path, start_stage, int(last_done["end_step"]))
     for st in plan.stages[start_stage - 1:]:
         (folder / f"stage{st.index}_{st.label}.restart").unlink(missing_ok=True)
         for p in folder.glob(f"dump.{st.index}_{st.label}.*"):
@@ -547,8 +662,7 @@ def _clean(folder: Path) -> None:
     if not folder.exists():
         return
     for p in folder.iterdir():
-        if p.name in RUN_FILES or p.suffix == ".restart" or p.name.startswith("dump.") or \
-                (p.name.startswith(".") and p.name.endswith(".tmp")) or _is_stage_file(p.name):
+        if _run_file(p):
             p.unlink()
 
 
