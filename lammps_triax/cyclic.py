@@ -14,7 +14,10 @@ Liquefaction criteria (threshold ``ru_liq`` or the strain limit of the stage):
     p_drop    1 − p′/p′0 ≥ ru_liq       (initial liquefaction; DSS: not used)
     r_u       Δu/p′0 ≥ ru_liq           (Δu = p′0 + q/3 − p′; DSS: Δu = σ′v0 − σ′v, over σ′v0)
     eps_da    |ε_a − ε_a,rev| ≥ eps_da_liq    (double amplitude: the strain since the last reversal,
-    gamma_da  |γ − γ_rev| ≥ gamma_da_liq       i.e. the peak-to-peak strain of the current leg)
+    gamma_da  |γ − γ_rev| ≥ gamma_da_liq       i.e. the peak-to-peak strain of the current leg;
+                                               legs 2, 3, ... only: the first leg starts at no
+                                               reversal, and one that never reaches the amplitude
+                                               is a failed leg, the reversal budget, not liquefaction)
 
 N_liq of a criterion is the cycle (1-based) of the first state meeting it, or "not reached".
 The strain criterion is checked on history rows and on reversal states, so its N_liq is
@@ -109,7 +112,7 @@ def criteria_met(states: pd.DataFrame, p0_kPa: float, ru_liq: float, da_liq: flo
     if "p_drop" in m.criteria:
         met["p_drop"] = 1 - states[m.p] / p0_kPa >= ru_liq
     met["r_u"] = states.r_u >= ru_liq
-    met[m.da] = states.span >= da_liq
+    met[m.da] = (states.span >= da_liq) & (states.leg >= 2)   # a double amplitude lies between reversals
     return met
 
 

@@ -170,3 +170,42 @@ def test_a_killed_forced_rerun_loses_neither_run(tmp_path):
     subprocess.run(cli + ["--resume"], check=True, capture_output=True)
     assert folder_status(run) == "complete" and not (run / REPLACED).exists()
     assert (run / "history.csv").read_bytes() == old["history.csv"]
+
+
+# -- the cyclic verdict: a leg that never reaches the amplitude is no liquefaction -----------------
+
+def _states(strain, reversals=()):
+    """Synthetic cyclic stage: rows at steps 0, 10, ... with these axial strains (q, p′ rising, as
+    a dense sample's), and the reversal states at the given row indices."""
+    from lammps_triax.cyclic import MEASURES, stage_states
+    import pandas as pd
+    n = len(strain)
+    rows = pd.DataFrame({"step": range(0, 10 * n, 10), "q_kPa": [100.0 * i for i in range(n)],
+                         "p_kPa": [200.0 + 30 * i for i in range(n)], "eps_a": strain, "Z": 5.0, "r_u": 0.1})
+    rev = rows.iloc[list(reversals)].reset_index(drop=True)
+    return stage_states(rows, rev, MEASURES["cyclic"]), MEASURES["cyclic"]
+
+
+def test_double_amplitude_counts_only_between_reversals():
+    from lammps_triax.cyclic import NOT_REACHED, criteria_met, n_liq
+    one_leg, m = _states([0.01 * i for i in range(9)])                   # 8 % in one leg, no reversal
+    assert n_liq(one_leg, criteria_met(one_leg, 200.0, 0.95, 0.05, m))["eps_da"] == NOT_REACHED
+    # reversal at +3 %, then down to −3 %: a double amplitude of 6 % in leg 2 (cycle 1)
+    two_legs, m = _states([0.0, 0.01, 0.02, 0.03, 0.01, -0.01, -0.03], reversals=[3])
+    hit = n_liq(two_legs, criteria_met(two_legs, 200.0, 0.95, 0.05, m))["eps_da"]
+    assert hit == {"cycle": 1, "leg": 2, "step": 60}
+
+
+@failure_mode("a cyclic stage whose q_amp the sample cannot reach (dense sample, q_amp 5 MPa)",
+              "the run fails: 'a cyclic loading leg used its whole reversal budget (leg_max_strain) ...', "
+              "never 'liquefied' by eps_da after one monotonic leg")
+def test_unreachable_amplitude_is_a_failed_leg_not_liquefaction(tmp_path):
+    from lammps_triax.engine.driver import RunFailed
+    from lammps_triax.specs import Cyclic
+    spec = small_spec("dense", n=150, mu_prep=0.0, output=Output(history_every=500),
+                      stages=(fast_compress(), Equilibrate(),
+                              Cyclic(q_amp=5e6, rate=2.0, leg_max_strain=0.06, eps_da_liq=0.05, halt_every=10)))
+    with pytest.raises(RunFailed, match="reversal budget"):
+        run_spec(spec, tmp_path, progress=False)
+    rec = record(tmp_path)
+    assert rec["status"] == "failed" and rec["failed_stage"] == 3 and "summary" not in rec
