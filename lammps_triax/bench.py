@@ -424,6 +424,16 @@ def _print_per_step(r: dict) -> None:
     print(f"per-step: driver overhead vs deck = {100 * r['driver_overhead']:+.1f} %")
 
 
+def check_bench_args(a) -> None:
+    """``bench`` counts: positive, before anything runs."""
+    from .validation import SpecError
+    for key, v in (("--steps", a.steps), ("--repeats", a.repeats), ("--jobs", a.jobs)):
+        if v < 1:
+            raise SpecError(f"{key} {v}: give at least 1")
+    if a.inertial_number is not None and not a.inertial_number > 0:
+        raise SpecError(f"--inertial-number {a.inertial_number:g}: give a positive number")
+
+
 def add_cli(sub) -> None:
     b = sub.add_parser("bench", help="benchmarks (per-step cost vs YADE, scaling, time to solution); writes bench.json")
     b.add_argument("--out", type=Path, default=Path("analysis/bench"))
@@ -437,5 +447,5 @@ def add_cli(sub) -> None:
                    help="neighbour-list styles of the scaling section")
     b.add_argument("--inertial-number", type=float, default=None, help="time-to-solution runs at this target I")
     b.add_argument("--fast", action="store_true", help="time-to-solution runs with 'run --fast' (the checked I)")
-    b.set_defaults(func=lambda a: run_bench(a.out, a.sections, a.steps, a.repeats, a.programs, a.jobs, a.neigh,
+    b.set_defaults(func=lambda a: check_bench_args(a) or run_bench(a.out, a.sections, a.steps, a.repeats, a.programs, a.jobs, a.neigh,
                                             a.inertial_number, a.fast) and 0)

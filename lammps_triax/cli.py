@@ -12,14 +12,22 @@ from .validation import SpecError
 
 def _run(args) -> int:
     from .engine.batch import run_program
+    check_jobs(args.jobs)
     return run_program(args.program, args.out, force=args.force, resume=args.resume, jobs=args.jobs,
                        only=args.only, progress=not args.quiet, inertial_number=args.inertial_number,
                        fast=args.fast)
 
 
+def check_jobs(jobs: int, key: str = "--jobs") -> None:
+    if jobs < 1:
+        raise SpecError(f"{key} {jobs}: give at least 1 (the number of worker processes)")
+
+
 def _show(args) -> int:
+    from .engine.batch import check_specs
     from .program import load_program
     prog = load_program(args.program)
+    check_specs(prog.runs)     # what run refuses, show refuses
     for spec in prog.runs:
         print(json.dumps(spec.to_dict(), indent=1) if args.full else
               f"{spec.name}: n={spec.sample.n} {spec.sample.boundary} seed={spec.sample.seed} stages="
@@ -28,9 +36,15 @@ def _show(args) -> int:
 
 
 def _plot(args) -> int:
-    from .plots import plot_run
-    for p in plot_run(args.run_dir, lab=args.lab, lab_dir=args.lab_dir, out=args.out, dumps=args.dumps):
+    from .plots import plot_run, run_state_note
+    paths = plot_run(args.run_dir, lab=args.lab, lab_dir=args.lab_dir, out=args.out, dumps=args.dumps)
+    for p in paths:
         print(p)
+    note = run_state_note(args.run_dir)
+    if note:
+        print(f"lammps-triax: warning: {args.run_dir}: {note}", file=sys.stderr)
+    if not paths:
+        raise SpecError(f"{args.run_dir}: no figure: history.csv has no rows of a stage the figures show")
     return 0
 
 
@@ -94,6 +108,11 @@ def main(argv=None) -> int:
     warnings.simplefilter("default")
     try:
         return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        hint = {"run": "; resume with --resume", "diagnose": "; run it again: its complete runs are reused"}.get(
+            args.command, "")
+        print(f"lammps-triax: interrupted{hint}", file=sys.stderr)
+        return 130
     except SpecError as exc:
         print(f"lammps-triax: error: {exc}", file=sys.stderr)
         return 2

@@ -110,13 +110,63 @@ def cycle_number(steps, start: int, reversals) -> np.ndarray:
     return n
 
 
+def run_state_note(run_dir) -> str:
+    """"" for a complete run; else what the figures must say: failed (reason), interrupted, running,
+    or no record at all."""
+    from .engine.runner import folder_status
+    from .io import read_json
+    status = folder_status(run_dir)
+    if status == "complete":
+        return ""
+    if status == "empty":
+        return "no run.json: the run's status is unknown"
+    try:
+        reason = read_json(Path(run_dir) / "run.json").get("reason")
+    except (OSError, ValueError):
+        reason = None
+    return f"run {status}" + (f": {reason}" if reason else ": the figures end where it stopped")
+
+
+def check_plot_inputs(run_dir: Path, dumps: bool) -> pd.DataFrame:
+    """What a figure needs, before any is drawn: a run folder with history rows (and dumps for
+    ``dumps``); returns the history."""
+    from .validation import SpecError
+    if not (run_dir / "history.csv").is_file():
+        raise SpecError(f"{run_dir} is not a run folder: no history.csv" if run_dir.is_dir()
+                        else f"run folder not found: {run_dir}")
+    rows = [ln for ln in (run_dir / "history.csv").read_text(errors="replace").splitlines()
+            if ln.strip() and not ln.startswith("#")]
+    h = history_with_stage_index(run_dir) if len(rows) > 1 else ()
+    if not len(h):
+        raise SpecError(f"{run_dir / 'history.csv'} holds no rows (empty or header only): nothing to plot")
+    if dumps:
+        from .analysis.run import stage_dumps
+        if not stage_dumps(run_dir):
+            raise SpecError(f"--dumps: {run_dir} has no dumps (dump.<stage>.atoms.lammpstrj and .contacts; "
+                            "the program's output.dump_every writes them)")
+    return h
+
+
 def plot_run(run_dir, lab: Optional[str] = None, lab_dir=None, out=None, dumps: bool = False) -> list[Path]:
-    """Write the figures of a run folder (see the module docstring); returns the PNG paths."""
+    """Write the figures of a run folder (see the module docstring); returns the PNG paths.
+
+    A run that is not complete (failed, interrupted, running) says so on every figure (red, top)
+    and in the PNG's Description; :func:`run_state_note` gives the same words to the terminal."""
+    from .validation import SpecError
     run_dir = Path(run_dir)
+    h = check_plot_inputs(run_dir, dumps)
+    try:
+        labt = _lab_test(lab, lab_dir)
+    except (KeyError, FileNotFoundError) as exc:
+        raise SpecError(f"--lab {lab}: {exc.args[0] if isinstance(exc, KeyError) else exc}") from None
+    if dumps:
+        from .analysis.run import analyse_run
+        fabric = analyse_run(run_dir, stages=SHEAR_STAGES)
+        if not len(fabric):
+            raise SpecError(f"--dumps: {run_dir} has no dumps of a shear stage ({', '.join(SHEAR_STAGES)})")
+    note = run_state_note(run_dir)
     out = Path(out) if out else run_dir / "figures"
     out.mkdir(parents=True, exist_ok=True)
-    h = history_with_stage_index(run_dir)
-    labt = _lab_test(lab, lab_dir)
     paths: list[Path] = []
 
     def new():
@@ -125,8 +175,10 @@ def plot_run(run_dir, lab: Optional[str] = None, lab_dir=None, out=None, dumps: 
 
     def save(fig, name):
         p = out / name
-        fig.tight_layout()
-        fig.savefig(p, dpi=120)
+        if note:
+            fig.text(0.5, 0.995, note[:110], color="red", ha="center", va="top", fontsize=7)
+        fig.tight_layout(rect=(0, 0, 1, 0.96) if note else None)
+        fig.savefig(p, dpi=120, metadata={"Description": note or "complete run"})
         paths.append(p)
 
     for panel in PANELS:
@@ -168,17 +220,13 @@ def plot_run(run_dir, lab: Optional[str] = None, lab_dir=None, out=None, dumps: 
         save(fig, name)
 
     if dumps:
-        from .analysis.run import analyse_run, stage_dumps
-        if stage_dumps(run_dir):
-            a = analyse_run(run_dir, stages=SHEAR_STAGES)
-            if len(a):
-                fig, ax = new()
-                for idx, g in a.groupby("stage_index"):
-                    ax.plot(g.eps_a * 100, g.fabric_ad, label=f"fabric a_d, stage {idx}")
-                    ax.plot(g.eps_a * 100, g.strong_fraction, "--", label=f"strong contacts, stage {idx}")
-                ax.set_xlabel(EPS_A)
-                ax.set_ylabel("fabric anisotropy a_d, strong-contact fraction [-]")
-                ax.grid(alpha=0.3)
-                ax.legend(fontsize=8)
-                save(fig, "fabric_eps_a.png")
+        fig, ax = new()
+        for idx, g in fabric.groupby("stage_index"):
+            ax.plot(g.eps_a * 100, g.fabric_ad, label=f"fabric a_d, stage {idx}")
+            ax.plot(g.eps_a * 100, g.strong_fraction, "--", label=f"strong contacts, stage {idx}")
+        ax.set_xlabel(EPS_A)
+        ax.set_ylabel("fabric anisotropy a_d, strong-contact fraction [-]")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        save(fig, "fabric_eps_a.png")
     return paths

@@ -429,10 +429,26 @@ def plot_limits(table, path) -> Path:
     return path
 
 
+def check_limit_settings(settings: LimitSettings) -> None:
+    """``limits`` arguments: the limit pressure a stress the servo can hold, the curve an increasing
+    series of pressures from it (each point compresses on from the one before)."""
+    from .specs import P_MAX, P_MIN, UNIT_HINTS
+    from .validation import check_range
+    check_range("--p", settings.p, P_MIN, P_MAX, unit=" Pa",
+                hint="the pressure of e_min and e_max, " + UNIT_HINTS["kPa"])
+    c = [float(x) for x in settings.curve]
+    for x in c:
+        check_range("--curve", x, P_MIN, P_MAX, unit=" Pa", hint=UNIT_HINTS["kPa"])
+    if c[0] != float(settings.p) or any(b <= a for a, b in zip(c, c[1:])):
+        raise SpecError(f"--curve {' '.join(f'{x:g}' for x in c)}: give increasing pressures that start at --p "
+                        f"{settings.p:g} Pa (the compression curve continues from the limit states, loading only)")
+
+
 def _limits_cli(args) -> int:
     from .program import load_program
     from .specs import Sample
     settings = LimitSettings(p=args.p, curve=tuple(args.curve))
+    check_limit_settings(settings)
     if args.program is not None:
         specs = load_program(args.program).runs
     else:

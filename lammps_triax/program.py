@@ -101,7 +101,14 @@ def program_from_dict(data: dict, source: str = "") -> Program:
             merged = _merge(base, r)
             if overrides:
                 stages = copy.deepcopy(merged.get("stages", []))
+                if not isinstance(overrides, dict):
+                    raise SpecError(f"runs[{i}].stage_overrides: expected a table of {{index = {{key = value}}}}, "
+                                    f"got {overrides!r}")
                 for idx, changes in overrides.items():
+                    if not str(idx).strip().lstrip("-").isdigit():
+                        raise SpecError(f"runs[{i}].stage_overrides: key {idx!r} is not a stage index (0, 1, ...)")
+                    if not isinstance(changes, dict):
+                        raise SpecError(f"runs[{i}].stage_overrides.{idx}: expected a table of stage keys, got {changes!r}")
                     j = int(idx)
                     if not 0 <= j < len(stages):
                         raise SpecError(f"runs[{i}].stage_overrides: no stage {j} (there are {len(stages)})")
@@ -130,8 +137,18 @@ def load_program(path) -> Program:
     path = Path(path)
     if not path.exists():
         raise SpecError(f"program file not found: {path}")
+    if not path.is_file():
+        raise SpecError(f"{path} is a folder, not a program file (TOML)")
     try:
-        data = tomllib.loads(path.read_text())
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise SpecError(f"{path}: not a text program (TOML must be UTF-8; byte {exc.start} is not)") from None
+    except OSError as exc:
+        raise SpecError(f"{path}: cannot read the program: {exc.strerror}") from None
+    try:
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise SpecError(f"{path}: not valid TOML: {exc}") from None
+    if not data:
+        raise SpecError(f"{path}: the program is empty (give at least its [[stages]]; programs/quick.toml is an example)")
     return program_from_dict(data, source=str(path))

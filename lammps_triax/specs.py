@@ -335,7 +335,11 @@ class Numerics:
     # damping on the fluctuation; lammps_triax.engine.kinematics), "x"/"v" = fix deform remap x/v
     remap: Literal["x", "v", "affine"] = "affine"
     neigh_style: Literal["bin", "nsq"] = "nsq"   # nsq keeps contact ownership fixed (see engine.plan.atom_id)
-    max_overlap: float = 0.15        # guard: largest overlap / smaller radius of its contact
+    # guard: largest overlap / smaller radius of its contact.  0.3, not 0.15: a dense undrained test
+    # that dilates past p′ = 1 MPa reaches 0.15 with a quasi-static, physical packing (issue 21: a
+    # KFS diagnosis lost its dense undrained test to it; the thesis programs set 0.3 for the same
+    # reason); a blow-up passes 0.3 within a chunk, and the kinetic-energy guard catches it first
+    max_overlap: float = 0.3
     ke_jump: float = 1e3             # guard: kinetic energy may not grow by more than this factor per chunk
 
     def validate(self, prefix: str = "numerics") -> None:

@@ -484,6 +484,11 @@ class Study:
         self.calibration: Optional[dict] = None
         self.gain: Optional[dict] = None
         self.failures: list[str] = []
+        # what the diagnosis left out, one line each in the report: measured rows that were not
+        # numbers, tests whose baseline runs failed, features no signature could be computed for
+        self.dropped: list[str] = [f"{lt.id}: data rows {', '.join(map(str, lt.meta['dropped_rows']))} of "
+                                   f"{lt.meta.get('csv', lt.source)} are not numbers (dropped)"
+                                   for lt in tests if lt.meta and lt.meta.get("dropped_rows")]
 
     # ----------------------------------------------------------------- helpers
     def _timed(self, name: str, t0: float) -> None:
@@ -560,11 +565,20 @@ class Study:
         t0 = time.perf_counter()
         o = self.options
         self.simulate(self.model_jobs(self.base, "base", self.tests, o.seeds))
-        for t in self.tests:
-            self.lab_feat[t.id] = curve_features(t.lab.curve, t.kind, t.eps_end)
+        for t in list(self.tests):
             ok = [s for s in o.seeds if ("base", t.id, s) in self.feat]
-            if len(ok) < 2:
-                raise RuntimeError(f"{t.id}: fewer than two baseline seeds completed ({'; '.join(self.failures)})")
+            if len(ok) < 2:      # no scatter: the test is left out, the others are diagnosed
+                why = "; ".join(f for f in self.failures if f.startswith(f"{t.id}_base_s")) or "runs failed"
+                self.dropped.append(f"{t.id}: left out, {len(ok)} of {len(o.seeds)} baseline runs completed ({why})")
+                self.log(f"  {self.dropped[-1]}")
+                self.tests.remove(t)
+                continue
+            self.lab_feat[t.id] = curve_features(t.lab.curve, t.kind, t.eps_end)
+        if not self.tests:
+            raise RuntimeError(f"no test has two completed baseline runs: {'; '.join(self.failures[:5])}")
+        if not any(t.role == "held-out" for t in self.tests) or not any(t.role == "calibration" for t in self.tests):
+            raise RuntimeError("after leaving out the failed tests, no calibration or no held-out test is left: "
+                               + "; ".join(self.dropped))
         self.noise = noise_table(self)
         self._timed("compare", t0)
 
@@ -799,8 +813,12 @@ class Study:
                 self.excluded[name] = f"signature missing for {int(missing.sum())} of {int(finite.sum())} features"
             else:
                 sigs[name] = col
-        if not sigs:
-            raise RuntimeError(f"no candidate has a complete signature: {self.excluded}; failed runs: {self.failures[:5]}")
+        if not sigs:   # every candidate misses the same features (a test's signature runs failed): drop them
+            d, sigs, lost = drop_unsigned_features(self.d, self.sig)
+            if not sigs:
+                raise RuntimeError(f"no candidate has a signature: {self.excluded}; failed runs: {self.failures[:5]}")
+            self.dropped += [f"feature {name}: left out, no candidate's signature runs completed for it" for name in lost]
+            self.excluded, self.d = {}, d
         self.ranking = ranker(self.d, sigs, cov=self.noise_covariance(list(self.d.index)), alpha=self.options.alpha)
         return self.ranking
 
@@ -939,8 +957,22 @@ class Study:
             "held_out": g,
             "options": dataclasses.asdict(self.options),
             "failures": self.failures,
+            "dropped": self.dropped,
             "timings_s": self.timings,
         })
+
+
+def drop_unsigned_features(d: pd.Series, sig: dict) -> tuple[pd.Series, dict, list[str]]:
+    """(d, signatures, dropped feature names) without the features of d that some candidate's
+    signature misses (NaN), so that every candidate is ranked on the same features."""
+    bad = pd.Series(False, index=d.index)
+    for col in sig.values():
+        bad |= ~np.isfinite(col.reindex(d.index).to_numpy(float))
+    lost = [n for n in d.index[bad.to_numpy()] if np.isfinite(d[n])]
+    keep = d.index[~bad.to_numpy()]
+    if not np.isfinite(d[keep].to_numpy(float)).any():
+        return d[keep], {}, lost
+    return d[keep], {k: v.reindex(keep) for k, v in sig.items()}, lost
 
 
 def _trend_row(tests: str, name: str, meas: float, sim: np.ndarray, sigma_propagated: float = float("nan")) -> dict:
@@ -1048,7 +1080,8 @@ def run_study(measured, baseline, out, options: Options = Options(), ranker=None
     base, prog_seeds = baseline_spec(baseline)
     if prog_seeds and options.seeds == Options().seeds:
         options = dataclasses.replace(options, seeds=tuple(prog_seeds))
-    tests = load_measured(measured, options.tests) if isinstance(measured, (str, Path)) else list(measured)
+    from .checks import validate_options
+    tests = validate_options(measured, baseline, out, options)     # every input, before any simulation
     study = Study(tests, base, out, options, log=log)
     log(f"diagnose: {len(study.tests)} tests, seeds {list(study.options.seeds)}, matching {study.options.matching}")
     study.prepare()
@@ -1219,6 +1252,8 @@ def write_report(study: Study, res: dict, path: Path, figs: Sequence[Path]) -> N
             L.append(f"| {tid} | {_fmt(v['error_before'])} ± {_fmt(v['error_before_se'], 2)} | "
                      f"{_fmt(v['error_after'])} ± {_fmt(v['error_after_se'], 2)} | {100 * v['gain']:.0f} % |")
         L.append(f"| **all** | {g['error_before']:.4f} | {g['error_after']:.4f} | **{100 * g['gain']:.0f} %** |")
+    if res.get("dropped"):
+        L += ["", "## Left out", ""] + [f"- {f}" for f in res["dropped"]]
     if res["failures"]:
         L += ["", "## Failed runs", ""] + [f"- {f}" for f in res["failures"]]
     L += ["", "## Figures", ""] + [f"![{p.stem}](figures/{p.name})" for p in figs]

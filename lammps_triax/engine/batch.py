@@ -83,7 +83,6 @@ def run_program(program_path, out, force: bool = False, resume: bool = False, jo
     checked I (``RunSpec.with_verified_rates``) where that is faster.  With ``jobs`` > 1 every run of every program
     goes into one pool of worker processes (:func:`_schedule`), the density calibrations included.
     """
-    from ..engine.plan import build_plan
     if fast and inertial_number is not None:
         raise SpecError("give --fast or --inertial-number, not both")
     progs = [load_program(p) for p in program_paths(program_path)]
@@ -103,11 +102,7 @@ def run_program(program_path, out, force: bool = False, resume: bool = False, jo
         missing = set(only) - {r.name for _, r in work}
         if missing:
             raise RunFolderError(f"no run named {', '.join(sorted(missing))} in {program_path}")
-    for _, spec in work:  # every spec is checked before anything runs
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            build_plan(density_stand_in(spec))
-    check_lab_references([s for _, s in work])
+    check_specs([s for _, s in work])
     cache = Path(out) / "_preparation"
     from .._mpi import mpi_rank_size
     rank, _ = mpi_rank_size()
@@ -233,6 +228,17 @@ def _schedule(work: list, out: Path, cache: Path, jobs: int, force: bool, resume
 
 def _has_target(spec: RunSpec) -> bool:
     return spec.sample.target_rd is not None or spec.sample.target_e0 is not None
+
+
+def check_specs(specs: list[RunSpec]) -> None:
+    """Everything ``run`` checks before anything runs (``show`` checks the same): each spec's plan
+    (box, time step, stage keys; a density target with any μ_prep standing in) and the lab ids."""
+    from ..engine.plan import build_plan
+    for spec in specs:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            build_plan(density_stand_in(spec))
+    check_lab_references(specs)
 
 
 def density_stand_in(spec: RunSpec) -> RunSpec:

@@ -81,9 +81,32 @@ def export_run(spec: RunSpec, folder, plan: Optional[RunPlan] = None, prepare_se
     return folder / DECK
 
 
-def export_program(program_path, out, prepare_serial: bool = False) -> list[Path]:
+def deck_results(folder: Path) -> list[str]:
+    """Outputs of a deck that ran in ``folder`` (history, logs, restarts, dumps, run.json)."""
+    from .runner import _run_file
+    if not folder.is_dir():
+        return []
+    return sorted(p.name for p in folder.iterdir() if _run_file(p) and p.name != "cloud.data"
+                  or p.name == SHEAR_LOG)
+
+
+def export_program(program_path, out, prepare_serial: bool = False, force: bool = False) -> list[Path]:
+    """Write every run's deck folder under ``out/<program>``.  A folder that holds a run's results
+    is refused (before anything is written) unless ``force``, which removes them: a new deck over
+    old results would make ``collect`` pair the new spec with the old data."""
+    from .runner import RunFolderError, _clean
     prog = load_program(program_path)
     base = Path(out) / prog.name
+    for spec in prog.runs:
+        found = deck_results(base / spec.name)
+        if found and not force:
+            raise RunFolderError(f"{base / spec.name} holds the results of a deck that ran ({', '.join(found[:3])}"
+                                 f"{', ...' if len(found) > 3 else ''}); collect them or move them away, or use "
+                                 "--force to export over them (they are removed)")
+    if force:
+        for spec in prog.runs:
+            _clean(base / spec.name)
+            (base / spec.name / SHEAR_LOG).unlink(missing_ok=True)
     decks = []
     for spec in prog.runs:
         with warnings.catch_warnings():
@@ -154,6 +177,25 @@ For small-strain work prepare serially and shear in parallel: `lammps-triax expo
 _STAGE_DONE = re.compile(r"^STAGE_DONE (\d+) (\S+) step (\S+)((?: \S+ \S+)*)$")
 
 
+#: how far a strain-controlled stage's recorded end strain may lie from its eps_a_end
+END_STRAIN_TOL = 1e-4
+
+
+def data_mismatch(planned: list[dict], done: list[dict]) -> str:
+    """What in a deck's STAGE_DONE records contradicts its spec.json plan ("" if nothing): a stage
+    index or label the plan does not have there, or a strain-controlled stage that ended at
+    another strain than its eps_a_end."""
+    for st in done:
+        i = st["index"]
+        if not 1 <= i <= len(planned) or planned[i - 1]["label"] != st["label"]:
+            want = planned[i - 1]["label"] if 1 <= i <= len(planned) else "none"
+            return f"stage {i} ran as {st['label']!r}, the plan has {want!r}"
+        end = planned[i - 1].get("eps_a_end")
+        if end is not None and "eps_a" in st and abs(st["eps_a"] - end) > END_STRAIN_TOL:
+            return f"stage {i} ({st['label']}) ended at eps_a = {st['eps_a']:.6g}, the plan's eps_a_end is {end:g}"
+    return ""
+
+
 def collect(folder) -> list[Path]:
     """Turn finished deck run folders (folder itself or its sub-folders) into run folders."""
     folder = Path(folder)
@@ -177,6 +219,10 @@ def collect(folder) -> list[Path]:
         n_stages = len(meta["plan"]["stages"])
         status = "complete" if len(stages) == n_stages else "failed"
         err = next((ln.strip() for ln in text.splitlines() if ln.strip().startswith("ERROR")), None)
+        mismatch = data_mismatch(meta["plan"]["stages"], stages)
+        if mismatch:
+            status, err = "failed", (f"the results do not match spec.json ({mismatch}): the deck was exported again "
+                                     "over another deck's results; run it again")
         record = {"name": meta["name"], "status": status, "source": "deck",
                   "reason": None if status == "complete" else (err or f"{len(stages)} of {n_stages} stages finished"),
                   "spec": meta["spec"], "seed": meta["spec"]["sample"]["seed"], "plan": meta["plan"],
@@ -205,8 +251,9 @@ def add_cli(sub) -> None:
     e.add_argument("--out", type=Path, required=True, help="deck folder")
     e.add_argument("--prepare-serial", action="store_true",
                    help="also write prep.lmp (preparation, serial) and shear.lmp (the rest, for mpirun) per run")
+    e.add_argument("--force", action="store_true", help="export over deck folders that hold results (removes them)")
     e.set_defaults(func=lambda a: print("\n".join(str(p) for p in export_program(a.program, a.out,
-                                                                                  a.prepare_serial))) or 0)
+                                                                                  a.prepare_serial, a.force))) or 0)
     c = sub.add_parser("collect", help="turn a finished deck folder into run folders")
     c.add_argument("deck_dir", type=Path)
 

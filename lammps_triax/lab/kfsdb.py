@@ -66,6 +66,33 @@ _HEADER_TOKENS = {"eps1": "eps1_pct", "epsv": "epsv_pct", "eps3": "eps3_pct", "e
                   "sigma1": "sigma1_kPa", "sigma1'": "sigma1_eff_kPa"}
 
 
+class LabDataError(ValueError):
+    """Measured data that cannot be used as they are (a missing column, no e0 where it is needed)."""
+
+
+#: where a test's curve lies in the KFS layout, by type (when tests.csv has no ``csv`` column)
+LAYOUT_FOLDERS = {"TMU-MT": "TMU-MT-AP", "TMU-AP": "TMU-MT-AP"}
+#: the columns of a tidy curve file that the common schema is made from, by type
+NEEDED_COLUMNS = {"TMD": ("eps1_pct", "epsv_pct", "e", "q_kPa", "p_kPa"), "OE": ("eps1_pct", "e", "sigma1_kPa"),
+                  "TMU": ("eps1_pct", "q_kPa", "p_kPa", "u_kPa")}
+
+
+def numeric_rows(raw: pd.DataFrame, test_type: str, where: str) -> tuple[pd.DataFrame, list[int]]:
+    """The rows of a tidy curve whose needed columns are all numbers, and the (1-based, header = 0)
+    numbers of the rows dropped: non-numeric cells and NaN.  A missing column is a LabDataError."""
+    cols = NEEDED_COLUMNS.get(test_type, NEEDED_COLUMNS["TMU"])
+    missing = [c for c in cols if c not in raw.columns]
+    if missing:
+        raise LabDataError(f"{where}: no column {', '.join(missing)} (a {test_type} curve needs {', '.join(cols)})")
+    out = raw.copy()
+    for c in cols:
+        out[c] = pd.to_numeric(out[c], errors="coerce")
+    bad = out[list(cols)].isna().any(axis=1).to_numpy()
+    if bad.all():
+        raise LabDataError(f"{where}: no row with numbers in all of {', '.join(cols)}")
+    return out[~bad].reset_index(drop=True), [int(i) + 1 for i in np.flatnonzero(bad)]
+
+
 class LabDataMissing(FileNotFoundError):
     """The KFS database folder (or a file in it) is not where it was looked for."""
 
@@ -216,12 +243,21 @@ class LabDatabase:
         if row.empty:
             raise KeyError(f"unknown test id {test_id!r}; known: {', '.join(t['test_id'])}")
         r = row.iloc[0]
-        raw = self._read(str(r["csv"]))
-        typ = str(r["type"])
+        typ = str(r["type"]) if "type" in r.index and isinstance(r["type"], str) else _test_type(test_id)
+        csv = r.get("csv")
+        if not isinstance(csv, str) or not csv:      # the KFS layout: <type folder>/<id>.csv
+            csv = f"{LAYOUT_FOLDERS.get(typ, typ)}/{test_id}.csv"
+        raw, dropped = numeric_rows(self._read(csv), typ, str(self.path / csv))
         # TMD/OE: e0 from the file's first row (full precision); undrained: from tests.csv
-        e0 = None if typ in ("TMD", "OE") else float(r["e0"])
-        return _make_test(test_id, typ, raw, e0, source=str(self.path / str(r["csv"])),
-                          meta=r.to_dict())
+        e0 = None if typ in ("TMD", "OE") else float(pd.to_numeric(pd.Series([r.get("e0")]), errors="coerce").iloc[0])
+        meta = r.to_dict() | {"csv": csv}
+        if dropped:
+            meta["dropped_rows"] = dropped
+            import warnings
+            warnings.warn(f"{test_id}: {len(dropped)} rows of {csv} hold non-numbers or NaN and are dropped "
+                          f"(data rows {', '.join(map(str, dropped[:8]))}{', ...' if len(dropped) > 8 else ''})",
+                          stacklevel=2)
+        return _make_test(test_id, typ, raw, e0, source=str(self.path / csv), meta=meta)
 
 
 def _header_columns(lines: list[str]) -> list[str] | None:
