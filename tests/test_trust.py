@@ -146,30 +146,139 @@ PROGRAM = with_fast_compress(textwrap.dedent("""
 """))
 
 
+def cli(prog, out, *extra):
+    return [sys.executable, "-m", "lammps_triax", "run", str(prog), "--out", str(out), "--quiet", *extra]
+
+
+@pytest.fixture(scope="module")
+def kf(tmp_path_factory):
+    """The program and one uninterrupted run of it through the CLI (folder ``A/kf/kf``)."""
+    base = tmp_path_factory.mktemp("kf")
+    prog = base / "kf.toml"
+    prog.write_text(PROGRAM)
+    subprocess.run(cli(prog, base / "A"), check=True, capture_output=True)
+    return prog, base / "A" / "kf" / "kf"
+
+
+def start_and_wait(cmd, ready, timeout=60):
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    t0 = time.time()
+    while proc.poll() is None and not ready():
+        assert time.time() - t0 < timeout
+        time.sleep(0.01)
+    return proc
+
+
 @failure_mode("`run --force` over a complete run, killed (kill -9) before the new run completes",
               "the old complete run is intact in previous_run/, the new one is interrupted; `--resume` completes "
               "it and only then removes previous_run/")
-def test_a_killed_forced_rerun_loses_neither_run(tmp_path):
-    prog = tmp_path / "kf.toml"
-    prog.write_text(PROGRAM)
-    cli = [sys.executable, "-m", "lammps_triax", "run", str(prog), "--out", str(tmp_path / "o"), "--quiet"]
-    subprocess.run(cli, check=True, capture_output=True)
+def test_a_killed_forced_rerun_loses_neither_run(kf, tmp_path):
+    prog, ref = kf
     run = tmp_path / "o" / "kf" / "kf"
+    shutil.copytree(ref, run)
     old = {p.name: p.read_bytes() for p in run.iterdir() if p.is_file() and p.name != ".lock"}
-    proc = subprocess.Popen(cli + ["--force"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    t0 = time.time()
-    while proc.poll() is None and not ((run / REPLACED).exists() and (run / "run.json").exists()):
-        assert time.time() - t0 < 60
-        time.sleep(0.01)
+    proc = start_and_wait(cli(prog, tmp_path / "o", "--force"),
+                          lambda: (run / REPLACED).exists() and (run / "run.json").exists())
     proc.send_signal(signal.SIGKILL)
     assert proc.wait() == -signal.SIGKILL
     assert {p.name: p.read_bytes() for p in (run / REPLACED).iterdir()} == old
     assert folder_status(run) == "interrupted"
-    plain = subprocess.run(cli, capture_output=True, text=True)
+    plain = subprocess.run(cli(prog, tmp_path / "o"), capture_output=True, text=True)
     assert plain.returncode == 1 and f"kept in {run / REPLACED}" in plain.stdout, plain.stdout
-    subprocess.run(cli + ["--resume"], check=True, capture_output=True)
+    subprocess.run(cli(prog, tmp_path / "o", "--resume"), check=True, capture_output=True)
     assert folder_status(run) == "complete" and not (run / REPLACED).exists()
     assert (run / "history.csv").read_bytes() == old["history.csv"]
+
+
+@failure_mode("Ctrl-C (SIGINT) in the middle of a serial `run`",
+              "within a chunk: one line `lammps-triax: interrupted; resume with --resume`, exit 130, run.json failed "
+              "'interrupted (SIGINT / Ctrl-C)'; `--resume` gives the uninterrupted history byte for byte "
+              "(before: the callback swallowed it and the run went on to 'complete')")
+def test_ctrl_c_stops_the_run_with_one_line_and_resumes_bitwise(kf, tmp_path):
+    prog, ref = kf
+    run = tmp_path / "o" / "kf" / "kf"
+    proc = start_and_wait(cli(prog, tmp_path / "o"),
+                          lambda: (run / "history.csv").exists() and "# stage 2" in (run / "history.csv").read_text())
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, (proc.returncode, err)
+    assert err.strip().splitlines()[-1] == "lammps-triax: interrupted; resume with --resume" and "Traceback" not in err
+    assert record(run)["status"] == "failed" and record(run)["reason"] == "interrupted (SIGINT / Ctrl-C)"
+    subprocess.run(cli(prog, tmp_path / "o", "--resume"), check=True, capture_output=True)
+    assert (run / "history.csv").read_bytes() == (ref / "history.csv").read_bytes()
+
+
+# -- plot of runs that are not complete ------------------------------------------------------------
+
+@failure_mode("`plot` of a failed or interrupted run",
+              "`lammps-triax: warning: RUN: run failed: <reason>` in the terminal, and the same words in red on "
+              "every figure (and in the PNG's Description)")
+@pytest.mark.parametrize("status,reason,note", [("failed", "stage 3 (drained) failed at step 9: NaN", "run failed: stage 3"),
+                                                ("running", None, "run interrupted")], ids=["failed", "interrupted"])
+def test_plot_of_a_run_that_is_not_complete_says_so(ref, tmp_path, capsys, status, reason, note):
+    from PIL import Image
+    from lammps_triax.cli import main
+    b = tmp_path / "b"
+    shutil.copytree(ref, b)
+    rec = record(b)
+    rec.update(status=status, reason=reason)
+    (b / "run.json").write_text(json.dumps(rec))
+    assert main(["plot", str(b)]) == 0
+    cap = capsys.readouterr()
+    assert f"lammps-triax: warning: {b}: {note}" in cap.err, cap.err
+    pngs = cap.out.split()
+    assert pngs and all(note in Image.open(p).text["Description"] for p in pngs)
+    assert main(["plot", str(ref), "--out", str(tmp_path / "f")]) == 0 and "warning" not in capsys.readouterr().err
+
+
+@failure_mode("`plot --dumps` of a run without dumps", "`--dumps: RUN has no dumps (... output.dump_every writes them)`, exit 2")
+def test_plot_dumps_without_dumps(ref, capsys):
+    from lammps_triax.cli import main
+    assert main(["plot", str(ref), "--dumps"]) == 2
+    assert "has no dumps" in capsys.readouterr().err
+
+
+# -- export over results, collect of data that do not match ---------------------------------------
+
+@failure_mode("`export` into a deck folder that holds results of a deck that ran",
+              "`... holds the results of a deck that ran (...); collect them or move them away, or use --force`, exit 1; "
+              "nothing is written")
+def test_export_over_results_is_refused(tmp_path, capsys):
+    from lammps_triax.cli import main
+    prog = tmp_path / "kf.toml"
+    prog.write_text(PROGRAM)
+    assert main(["export", str(prog), "--out", str(tmp_path / "d")]) == 0
+    run = tmp_path / "d" / "kf" / "kf"
+    (run / "history.csv").write_text("results\n")
+    deck = (run / "in.lmp").read_bytes()
+    prog.write_text(PROGRAM.replace("eps_a_end = 0.01", "eps_a_end = 0.02"))
+    capsys.readouterr()
+    assert main(["export", str(prog), "--out", str(tmp_path / "d")]) == 1
+    assert "holds the results of a deck that ran (history.csv)" in capsys.readouterr().err
+    assert (run / "in.lmp").read_bytes() == deck and (run / "history.csv").read_text() == "results\n"
+    assert main(["export", str(prog), "--out", str(tmp_path / "d"), "--force"]) == 0
+    assert not (run / "history.csv").exists() and (run / "in.lmp").read_bytes() != deck
+
+
+@failure_mode("`collect` of results that do not match the deck's spec.json (a deck exported again over them)",
+              "the run is collected as failed: 'the results do not match spec.json (stage 2 (drained) ended at "
+              "eps_a = 0.01, the plan's eps_a_end is 0.02) ...'; `collect` exits 1")
+def test_collect_checks_the_data_against_the_spec(tmp_path, capsys):
+    from lammps_triax.cli import main
+    from lammps_triax.engine.export import export_program
+    prog = tmp_path / "kf.toml"
+    prog.write_text(PROGRAM.replace("eps_a_end = 0.01", "eps_a_end = 0.02"))
+    export_program(prog, tmp_path / "d")
+    run = tmp_path / "d" / "kf" / "kf"
+    (run / "log.lammps").write_text("STAGE_DONE 1 compress step 9000 eps_a 0.1 p 200000\n"
+                                    "STAGE_DONE 2 drained step 14000 eps_a 0.01 p 200000\n")
+    assert main(["collect", str(tmp_path / "d" / "kf")]) == 1
+    rec = record(run)
+    assert rec["status"] == "failed" and "do not match spec.json" in rec["reason"]
+    assert "ended at eps_a = 0.01, the plan's eps_a_end is 0.02" in rec["reason"]
+    (run / "log.lammps").write_text("STAGE_DONE 1 compress step 9000 eps_a 0.1 p 200000\n"
+                                    "STAGE_DONE 2 drained step 14000 eps_a 0.0199999 p 200000\n")
+    assert main(["collect", str(tmp_path / "d" / "kf")]) == 0 and record(run)["status"] == "complete"
 
 
 # -- the cyclic verdict: a leg that never reaches the amplitude is no liquefaction -----------------
@@ -209,3 +318,64 @@ def test_unreachable_amplitude_is_a_failed_leg_not_liquefaction(tmp_path):
         run_spec(spec, tmp_path, progress=False)
     rec = record(tmp_path)
     assert rec["status"] == "failed" and rec["failed_stage"] == 3 and "summary" not in rec
+
+
+# -- a study survives a failing test ---------------------------------------------------------------
+
+@failure_mode("a diagnosis in which every baseline run of one test fails (e.g. the overlap guard of a dense undrained test)",
+              "the test is left out with a line in report.md ('Left out') and the log; the other tests are diagnosed "
+              "(before: a RuntimeError traceback after the whole baseline, nothing written)")
+def test_a_diagnosis_leaves_out_a_test_whose_runs_failed(tmp_path):
+    import numpy as np
+    import pandas as pd
+    from lammps_triax.discrepancy.pipeline import Options, Study, baseline_spec, curve_features
+    from lammps_triax.discrepancy.synthetic import SyntheticTest, write_measured
+    from lammps_triax.lab.kfsdb import LabDatabase
+    from conftest import ROOT
+    ea = np.linspace(0, 0.05, 51)
+    tests = []
+    for tid, kind, p0 in (("TMD1", "drained", 200.0), ("TMD2", "drained", 100.0), ("TMU1", "undrained", 200.0)):
+        q = 3 * p0 * np.tanh(ea / 0.004)
+        c = pd.DataFrame({"eps_a": ea, "eps_v": 0.3 * ea - 5 * ea ** 2, "q_kPa": q, "p_kPa": p0 + q / 3,
+                          "u_kPa": np.nan, "e": 0.7})
+        tests.append(SyntheticTest(tid, kind, c if kind == "drained" else c.assign(eps_v=np.nan), 0.7, 0.5))
+    db = LabDatabase(write_measured(tmp_path / "m", tests))
+    lab = [db.load(t.id) for t in tests]
+    logged = []
+    study = Study(lab, baseline_spec(ROOT / "programs/diagnose/kfs_thesis.toml")[0], tmp_path / "out",
+                  Options(calibrate=["TMD1"], seeds=(1, 2, 3)), log=logged.append)
+    for t in study.tests:
+        t.mu_prep = 0.1
+
+    def simulate(jobs):     # every run of TMU1 trips the overlap guard; the others give seed-scattered curves
+        for tag, t, seed, spec in jobs:
+            if t.id == "TMU1":
+                study.failures.append(f"{spec.name}-0123: stage 3 (undrained) failed at step 9000: largest overlap "
+                                      "is 0.152 of the smaller radius of its contact")
+                continue
+            c = t.lab.curve.assign(q_kPa=t.lab.curve.q_kPa * (1 + 0.01 * seed))
+            study.sim[(tag, t.id, seed)] = c
+            study.feat[(tag, t.id, seed)] = curve_features(c, t.kind, t.eps_end)
+    study.simulate = simulate
+    study.compare()
+    assert [t.id for t in study.tests] == ["TMD1", "TMD2"]
+    assert study.dropped == ["TMU1: left out, 0 of 3 baseline runs completed (TMU1_base_s1-0123: stage 3 (undrained) "
+                             "failed at step 9000: largest overlap is 0.152 of the smaller radius of its contact; "
+                             "TMU1_base_s2-0123: stage 3 (undrained) failed at step 9000: largest overlap is 0.152 of "
+                             "the smaller radius of its contact; TMU1_base_s3-0123: stage 3 (undrained) failed at "
+                             "step 9000: largest overlap is 0.152 of the smaller radius of its contact)"]
+    assert logged == [f"  {study.dropped[0]}"]
+
+
+def test_features_no_signature_covers_are_left_out_for_every_candidate():
+    import numpy as np
+    import pandas as pd
+    from lammps_triax.discrepancy.pipeline import drop_unsigned_features
+    d = pd.Series({"A:q": 2.0, "A:E": -1.0, "B:q": 3.0, "B:E": np.nan})
+    sig = {"mu": pd.Series({"A:q": 1.0, "A:E": 0.5, "B:q": np.nan, "B:E": np.nan}),
+           "Ec": pd.Series({"A:q": 0.1, "A:E": 2.0, "B:q": np.nan, "B:E": 1.0})}
+    kept, sigs, lost = drop_unsigned_features(d, sig)
+    assert list(kept.index) == ["A:q", "A:E"] and lost == ["B:q"]           # B:E was no discrepancy anyway
+    assert {k: list(v.index) for k, v in sigs.items()} == {"mu": ["A:q", "A:E"], "Ec": ["A:q", "A:E"]}
+    none, sigs, _ = drop_unsigned_features(d, {"mu": sig["mu"] * np.nan})
+    assert sigs == {} and len(none) == 0
