@@ -9,6 +9,8 @@ from lammps_triax.engine.plan import build_plan
 from lammps_triax.program import load_program, program_from_dict
 from lammps_triax.validation import SpecError
 
+from failure_modes import failure_mode
+
 
 def test_shipped_programs_load_and_plan(root):
     for path in sorted((root / "programs").rglob("*.toml")):
@@ -58,6 +60,8 @@ BAD = [
 
 
 @pytest.mark.parametrize("data,message", BAD, ids=[m[:40] for _, m in BAD])
+@failure_mode('a program with an unknown key, a wrong type or a value out of range',
+              "one line naming the dotted key, what was given and the allowed range (with 'did you mean' for keys), exit 2, before anything runs")
 def test_bad_programs_fail_clearly(data, message):
     data = {"name": "bad", "sample": {"n": 300, "mu_prep": 0.3}, **data} if "sample" not in data else {"name": "bad", **data}
     with pytest.raises(SpecError) as exc:
@@ -176,6 +180,8 @@ def test_missing_lab_data_folder_and_unknown_lab_test(tmp_path, root):
         check_lab_references(bad)
 
 
+@failure_mode('a program that is not valid TOML, or a missing program file',
+              '`P: not valid TOML: ...` / `program file not found: P`, exit 2')
 def test_bad_toml_and_missing_file(tmp_path):
     p = tmp_path / "x.toml"
     p.write_text("name = \n")

@@ -22,6 +22,7 @@ from lammps_triax.history import read_history
 from lammps_triax.io import atomic_output, atomic_write_json
 from lammps_triax.specs import Compress, Drained, Numerics, Output, Sample
 
+from failure_modes import failure_mode
 from conftest import small_spec
 
 HIST = 200
@@ -53,6 +54,8 @@ def test_kinetic_energy_guard_stops_a_growing_instability(tmp_path):
     assert "numerics.ke_jump = 1.5" in rec["reason"]
 
 
+@failure_mode('a run that blows up (time step far too large)',
+              "run.json failed with the stage, the step and the guard ('Lost atoms' or 'largest overlap ...', 'time step'); the history up to the failure is kept")
 def test_forced_blow_up_fails_with_reason_and_keeps_history(tmp_path):
     spec = tiny()
     plan = build_plan(spec)
@@ -81,6 +84,8 @@ GUARDS = [
 
 
 @pytest.mark.parametrize("kw,what,key", GUARDS, ids=["overlap", "servo_budget"])
+@failure_mode('a run-time guard trips (overlap above numerics.max_overlap, a servo out of its step budget)',
+              "run.json failed naming the guard and its setting (e.g. 'numerics.max_overlap = 0.005', 'stages[0].max_steps'); history kept")
 def test_guards_stop_the_stage_and_name_the_setting(tmp_path, kw, what, key):
     with pytest.raises(RunFailed):
         run_spec(tiny(**kw), tmp_path, progress=False)
@@ -104,6 +109,8 @@ def test_nan_state_stops_the_stage(tmp_path):
     assert len(read_history(tmp_path)) >= 1
 
 
+@failure_mode('SIGTERM (a batch system ending the job) during a run',
+              "the run stops within a chunk; run.json failed 'terminated by SIGTERM'; `--resume` continues it")
 def test_sigterm_marks_the_run_failed(tmp_path):
     prog = tmp_path / "t.toml"
     prog.write_text(textwrap.dedent("""
@@ -165,6 +172,8 @@ def test_run_json_records_versions_and_status(done):
     assert rec["spec"]["sample"]["seed"] == 1 and rec["seed"] == 1
 
 
+@failure_mode('`run` into a folder with a complete run (without --force), or `--resume` with another spec',
+              '`... holds a complete run; use --force to overwrite or --resume to skip it` / `... another spec (changed: sample.mu_prep)`; nothing is touched')
 def test_complete_run_is_not_overwritten_without_force(done):
     spec, a = done["spec"], done["a"]
     before = (a / "run.json").read_bytes(), (a / "history.csv").stat().st_mtime_ns
@@ -178,6 +187,8 @@ def test_complete_run_is_not_overwritten_without_force(done):
     assert folder_status(a) == "complete"
 
 
+@failure_mode('`run` into a folder with a failed run',
+              "`... holds a failed run (reason); use --resume to continue it or --force to start again`; --force keeps files that are not the run's")
 def test_failed_run_needs_resume_or_force_and_force_starts_again(tmp_path):
     spec = tiny(stages=(Compress(max_steps=2000),))
     with pytest.raises(RunFailed):

@@ -18,6 +18,7 @@ from lammps_triax.engine.plan import build_plan
 from lammps_triax.engine.runner import folder_status
 from lammps_triax.program import load_program
 
+from failure_modes import failure_mode
 from conftest import with_fast_compress
 from test_restart_history import assert_same_contacts, contact_state
 
@@ -97,12 +98,16 @@ def runs(tmp_path_factory):
     return out
 
 
+@failure_mode('a second program writing into a run folder that a running run holds',
+              '`... is in use by process PID on HOST: a second program may not write into the same run folder`, exit 1')
 def test_second_program_is_refused_while_a_run_is_going(runs):
     rc, msg, first_rc = runs["second"]
     assert first_rc is None, "the first run had already finished: the lock was not tested"
     assert rc == 1 and "in use by process" in msg and "same run folder" in msg, msg
 
 
+@failure_mode('a run killed outright (kill -9, power cut), then `run` again without --resume',
+              '`... holds a interrupted run; use --resume to continue it or --force to start again`, exit 1')
 def test_killed_run_is_seen_as_interrupted(runs):
     assert runs["killed_rc"] == -signal.SIGKILL, "the run finished before it was killed"
     assert runs["killed_status"] == "interrupted"
@@ -113,6 +118,8 @@ def test_killed_run_is_seen_as_interrupted(runs):
     assert rc == 1 and "interrupted run" in msg and "--resume" in msg, msg
 
 
+@failure_mode('`--resume` of a run killed with kill -9 in its shear stage',
+              "continues from the last completed stage's restart; the history is byte for byte an uninterrupted run's")
 def test_resume_completes_and_equals_uninterrupted_run(runs):
     rc, msg = runs["resumed"]
     assert rc == 0, msg
