@@ -9,7 +9,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import textwrap
 import time
 
 import pytest
@@ -130,20 +129,10 @@ def test_foreign_data_are_refused_and_force_keeps_them_until_the_new_run_complet
     assert (f / "history.csv").read_bytes() == (ref / "history.csv").read_bytes()
 
 
-PROGRAM = with_fast_compress(textwrap.dedent("""
-    name = "kf"
-    [sample]
-    n = 150
-    mu_prep = 0.3
-    [output]
-    history_every = 200
-    [[stages]]
-    kind = "compress"
-    [[stages]]
-    kind = "drained"
-    rate = 0.5
-    eps_a_end = 0.01
-"""))
+#: the tiny run as a program for the CLI (two stages: a kill or Ctrl-C lands in the shear stage)
+PROGRAM = with_fast_compress('name = "kf"\nsample = { n = 150, mu_prep = 0.3 }\noutput = { history_every = 200 }\n'
+                             '[[stages]]\nkind = "compress"\n[[stages]]\nkind = "drained"\nrate = 0.5\n'
+                             'eps_a_end = 0.01\n')
 
 
 def cli(prog, out, *extra):
