@@ -133,6 +133,7 @@ def check_plot_inputs(run_dir: Path, dumps: bool) -> pd.DataFrame:
     from .validation import SpecError
     if not (run_dir / "history.csv").is_file():
         raise SpecError(f"{run_dir} is not a run folder: no history.csv" if run_dir.is_dir()
+                        else f"{run_dir} is a file, not a run folder" if run_dir.exists()
                         else f"run folder not found: {run_dir}")
     rows = [ln for ln in (run_dir / "history.csv").read_text(errors="replace").splitlines()
             if ln.strip() and not ln.startswith("#")]
