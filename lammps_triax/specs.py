@@ -335,10 +335,10 @@ class Numerics:
     # damping on the fluctuation; lammps_triax.engine.kinematics), "x"/"v" = fix deform remap x/v
     remap: Literal["x", "v", "affine"] = "affine"
     neigh_style: Literal["bin", "nsq"] = "nsq"   # nsq keeps contact ownership fixed (see engine.plan.atom_id)
-    # guard: largest overlap / smaller radius of its contact.  0.3, not 0.15: a dense undrained test
-    # that dilates past p′ = 1 MPa reaches 0.15 with a quasi-static, physical packing (issue 21: a
-    # KFS diagnosis lost its dense undrained test to it; the thesis programs set 0.3 for the same
-    # reason); a blow-up passes 0.3 within a chunk, and the kinetic-energy guard catches it first
+    # guard: largest overlap / smaller radius of its contact.  0.3, not 0.15: dense undrained tests
+    # that dilate past p′ ≈ 1.3 MPa pass 0.15 with quasi-static packings (0.155 and 0.228 at p′ 1.5
+    # and 2.1 MPa, unbalanced-force ratio < 0.5 %: analysis/results/overlap_guard/; a KFS diagnosis
+    # lost its dense undrained test to 0.15); the thesis programs set 0.3 for the same reason
     max_overlap: float = 0.3
     ke_jump: float = 1e3             # guard: kinetic energy may not grow by more than this factor per chunk
 
