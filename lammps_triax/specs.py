@@ -335,7 +335,11 @@ class Numerics:
     # damping on the fluctuation; lammps_triax.engine.kinematics), "x"/"v" = fix deform remap x/v
     remap: Literal["x", "v", "affine"] = "affine"
     neigh_style: Literal["bin", "nsq"] = "nsq"   # nsq keeps contact ownership fixed (see engine.plan.atom_id)
-    max_overlap: float = 0.15        # guard: largest overlap / smaller radius of its contact
+    # guard: largest overlap / smaller radius of its contact.  0.3, not 0.15: dense undrained tests
+    # that dilate past p′ ≈ 1.3 MPa pass 0.15 with quasi-static packings (0.155 and 0.228 at p′ 1.5
+    # and 2.1 MPa, unbalanced-force ratio < 0.5 %: analysis/results/overlap_guard/; a KFS diagnosis
+    # lost its dense undrained test to 0.15); the thesis programs set 0.3 for the same reason
+    max_overlap: float = 0.3
     ke_jump: float = 1e3             # guard: kinetic energy may not grow by more than this factor per chunk
 
     def validate(self, prefix: str = "numerics") -> None:
