@@ -13,15 +13,9 @@ from .validation import SpecError
 
 def _run(args) -> int:
     from .engine.batch import run_program
-    check_jobs(args.jobs)
     return run_program(args.program, args.out, force=args.force, resume=args.resume, jobs=args.jobs,
                        only=args.only, progress=not args.quiet, inertial_number=args.inertial_number,
                        fast=args.fast, scheduler=args.scheduler)
-
-
-def check_jobs(jobs: int, key: str = "--jobs") -> None:
-    if jobs < 1:
-        raise SpecError(f"{key} {jobs}: give at least 1 (the number of worker processes)")
 
 
 def _show(args) -> int:
@@ -120,11 +114,6 @@ def main(argv=None) -> int:
     warnings.simplefilter("default")
     try:
         return int(args.func(args) or 0)
-    except KeyboardInterrupt:
-        hint = {"run": "; resume with --resume", "diagnose": "; run it again: its complete runs are reused"}.get(
-            args.command, "")
-        print(f"lammps-triax: interrupted{hint}", file=sys.stderr)
-        return 130
     except SpecError as exc:
         print(f"lammps-triax: error: {exc}", file=sys.stderr)
         return 2

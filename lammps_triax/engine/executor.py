@@ -120,7 +120,7 @@ def using(jobs: int = 1, scheduler: Optional[str] = None, **kw):
 def check_jobs(jobs) -> int:
     """``--jobs`` as an int ≥ 1, or a SpecError."""
     if not isinstance(jobs, int) or isinstance(jobs, bool) or jobs < 1:
-        raise SpecError(f"--jobs = {jobs!r}: give a whole number of parallel runs ≥ 1")
+        raise SpecError(f"--jobs {jobs!r}: give at least 1 (a whole number of parallel runs)")
     return jobs
 
 
