@@ -290,7 +290,7 @@ def test_sigterm_of_a_sweep_stops_it_and_a_second_sweep_continues_the_runs(base,
 def test_bad_jobs_and_unreachable_scheduler_are_one_line(base, capsys):
     from lammps_triax.cli import main
     assert main(["run", str(base / "two.toml"), "--out", str(base / "bad"), "--jobs", "0"]) == 2
-    assert "--jobs = 0" in capsys.readouterr().err
+    assert "--jobs 0: give at least 1" in capsys.readouterr().err
     spec = base / "cluster.toml"
     spec.write_text('kind = "nosuch"\njobs = 1\n')
     assert main(["run", str(base / "two.toml"), "--out", str(base / "bad"), "--scheduler", str(spec)]) == 2
