@@ -31,7 +31,8 @@ sys.path.insert(0, str(ROOT))
 
 from lammps_triax.discrepancy.features import curve_from_history, drained_features  # noqa: E402
 from lammps_triax.engine.runner import run_spec  # noqa: E402
-from lammps_triax.specs import Compress, Drained, Equilibrate, Material, Output, RunSpec, Sample  # noqa: E402
+from lammps_triax.engine.driver import RunFailed  # noqa: E402
+from lammps_triax.specs import Compress, Drained, Equilibrate, Material, Numerics, Output, RunSpec, Sample  # noqa: E402
 
 #: contact laws compared: name -> Material changes (the shearing friction is material.friction)
 LAWS = {
@@ -57,7 +58,9 @@ def spec_for(law: str, mu_prep: float, seed: int, n: int, eps_end: float, inerti
     return RunSpec(name=f"s{seed}", material=dataclasses.replace(Material(), **LAWS[law]),
                    sample=Sample(n=n, seed=seed, p0=200e3, mu_prep=mu_prep),
                    stages=(Compress(), Equilibrate(), Drained(inertial_number=inertial_number, eps_a_end=eps_end)),
-                   output=Output(history_every=200))
+                   # the thesis programs' guard: dense samples sheared to 25 % reach p' near 1 MPa, where
+                   # overlaps of 0.15 r are still physical (the guard is a check; it changes no number)
+                   numerics=Numerics(max_overlap=0.3), output=Output(history_every=200))
 
 
 def slug(text: str) -> str:
@@ -92,7 +95,12 @@ def main(argv=None) -> int:
                 folder = runs / test / slug(law) / spec.name
                 done = folder / "run.json"
                 if not (done.exists() and json.loads(done.read_text()).get("status") == "complete"):
-                    run_spec(spec, folder, force=True, progress=False)
+                    try:
+                        run_spec(spec, folder, force=True, progress=False)
+                    except RunFailed as exc:        # recorded in the table, never dropped silently
+                        rows.append({"test": test, "law": law, "seed": seed, "failed": str(exc)})
+                        print(rows[-1], flush=True)
+                        continue
                 h = pd.read_csv(folder / "history.csv", comment="#")
                 f = drained_features(curve_from_history(h, "drained")).as_dict()
                 rows.append({"test": test, "law": law, "seed": seed,
@@ -102,6 +110,9 @@ def main(argv=None) -> int:
     df = pd.DataFrame(rows)
     args.out.mkdir(parents=True, exist_ok=True)
     df.to_csv(args.out / "runs.csv", index=False)
+    if "failed" in df:
+        print(f"{df['failed'].notna().sum()} runs failed (runs.csv: failed); left out of the means")
+        df = df[df["failed"].isna()]
     summary = []
     for (test, law), g in df.groupby(["test", "law"], sort=False):
         lab = lab_values(test)
