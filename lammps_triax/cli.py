@@ -80,7 +80,7 @@ def _extensions():
     out = []
     for mod, fn in (("lammps_triax.engine.export", "add_cli"), ("lammps_triax.preparation", "add_cli"),
                     ("lammps_triax.yade.harness", "add_cli"), ("lammps_triax.bench", "add_cli"),
-                    ("lammps_triax.discrepancy.pipeline", "add_cli")):
+                    ("lammps_triax.discrepancy.pipeline", "add_cli"), ("lammps_triax.report", "add_cli")):
         try:
             out.append(getattr(importlib.import_module(mod), fn))
         except (ImportError, AttributeError):

@@ -123,8 +123,17 @@ class Sample:
     target_e0: Optional[float] = None     # target void ratio after compression (needs calibration)
     target_rd: Optional[float] = None     # target relative density against the DEM limits (needs limits)
     walls: Walls = field(default_factory=Walls)   # wall settings, used when boundary = "walls"
+    # start from this packing file instead of a random cloud (lammps_triax.packing: CSV or LAMMPS data);
+    # n is taken from it. Left out of to_dict() when unset, so records without it are unchanged
+    packing: Optional[str] = field(default=None, metadata={"omit_if_default": True})
+
+    def __post_init__(self):
+        if self.packing is not None:   # n from the file as soon as the sample exists
+            self._take_packing("sample")
 
     def validate(self, prefix: str = "sample") -> None:
+        if self.packing is not None:
+            self._take_packing(prefix)
         check_range(f"{prefix}.n", self.n, 50, 2_000_000)
         check_range(f"{prefix}.side", self.side, 0, None, lo_open=True, unit=" m")
         check_range(f"{prefix}.cloud_solid_fraction", self.cloud_solid_fraction, 0.01, 0.40)
@@ -135,6 +144,17 @@ class Sample:
         if self.target_e0 is not None and self.target_rd is not None:
             raise SpecError(f"{prefix}: give target_e0 or target_rd, not both")
         self.walls.validate(f"{prefix}.walls")
+
+    def _take_packing(self, prefix: str) -> None:
+        """n from the packing file (a different n given with it is an error); no density target."""
+        from .packing import read_packing
+        if self.target_e0 is not None or self.target_rd is not None:
+            raise SpecError(f"{prefix}.packing: the packing sets the density; leave out target_e0/target_rd")
+        pk = read_packing(self.packing, periodic=self.boundary == "periodic")
+        if self.n not in (Sample.n, pk.n):
+            raise SpecError(f"{prefix}.n = {self.n}, but {prefix}.packing holds {pk.n} spheres: leave n out "
+                            "(it is taken from the file)")
+        object.__setattr__(self, "n", pk.n)
 
 
 @dataclass(frozen=True)

@@ -131,7 +131,8 @@ def check_range(key: str, value, lo=None, hi=None, lo_open=False, hi_open=False,
 def to_dict(obj) -> Any:
     """Dataclass → plain dict (JSON-able), recursively."""
     if dataclasses.is_dataclass(obj):
-        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)
+                if not (f.metadata.get("omit_if_default") and getattr(obj, f.name) == f.default)}
     if isinstance(obj, (list, tuple)):
         return [to_dict(v) for v in obj]
     if isinstance(obj, dict):

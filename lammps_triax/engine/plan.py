@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from pathlib import Path
 from dataclasses import dataclass, field
 from typing import Any, Optional
 
@@ -24,6 +25,7 @@ from .. import __version__
 from ..cloud import random_cloud
 from ..contact import (PairParams, WallParams, all_pairs, critical_time_step, extend_pairs, stiffness_factor,
                        wall_params)
+from ..packing import Packing, read_packing
 from ..psd import SizeClasses, size_classes
 from ..rates import VERIFIED_BY, VERIFIED_I, VERIFIED_KINDS, inertial_number
 from ..specs import RunSpec
@@ -70,6 +72,7 @@ class RunPlan:
     stages: list[StagePlan]
     warnings: list[str] = field(default_factory=list)
     walls: Optional["WallPlan"] = None     # boundary = "walls" only
+    packing: Optional[Packing] = None      # sample.packing only: box, per-sphere types and diameters
 
     @property
     def n(self) -> int:
@@ -205,13 +208,22 @@ def build_plan(spec: RunSpec) -> RunPlan:
             raise SpecError("sample: give mu_prep or a target density (target_e0/target_rd), not both")
         raise SpecError("sample.target_e0/target_rd must be resolved to mu_prep by the calibration "
                         "(lammps_triax.preparation.resolve_targets) before planning")
-    classes = size_classes(s.n, g.d50, g.Cu, g.scale, g.n_classes, g.basis)
-    side = cloud_side(spec, classes)
+    msgs: list[str] = []
+    packing = read_packing(s.packing, periodic=s.boundary == "periodic") if s.packing is not None else None
+    if packing is None:
+        classes = size_classes(s.n, g.d50, g.Cu, g.scale, g.n_classes, g.basis)
+        side = cloud_side(spec, classes)
+    else:
+        classes, side = packing.classes, float(np.prod(packing.L)) ** (1 / 3)
+        d50 = classes.d50_by_mass()
+        if abs(d50 / g.d50_dem - 1) > 0.05:
+            msgs.append(f"sample.packing: its d50 by mass is {d50:.4g} m, grading.d50 × scale = {g.d50_dem:.4g} m "
+                        "(used for the inertial number and the walls' inner cutoff): set grading.d50 to match")
     dt, scale = time_step(spec, classes)
     pairs = all_pairs(list(classes.radii), mat.Ec, mat.nu_c, mat.friction, mat.beta, mat.eta)
     pairs = extend_pairs(pairs, list(classes.radii), mat, g.d50_dem)  # Hertz, DMT, dashpots if switched on
-    positions = random_cloud(classes.per_particle_diameters(), side, s.seed, periodic=s.boundary == "periodic")
-    msgs: list[str] = []
+    positions = (packing.x if packing is not None else
+                 random_cloud(classes.per_particle_diameters(), side, s.seed, periodic=s.boundary == "periodic"))
     stages = [_stage_plan(i, st, spec, dt, msgs) for i, st in enumerate(spec.stages, start=1)]
     _check_shear_friction(spec, msgs)
     walls = wall_plan(spec, classes)
@@ -222,7 +234,7 @@ def build_plan(spec: RunSpec) -> RunPlan:
                 sp.params["max_velocity"] = walls.max_velocity
     for w in msgs:
         warnings.warn(w, stacklevel=2)
-    return RunPlan(spec, classes, side, positions, dt, scale, pairs, stages, msgs, walls)
+    return RunPlan(spec, classes, side, positions, dt, scale, pairs, stages, msgs, walls, packing)
 
 
 def _check_shear_friction(spec: RunSpec, msgs: list[str]) -> None:
@@ -368,13 +380,15 @@ def write_cloud_data(path, plan: RunPlan) -> None:
 
 def cloud_data_text(plan: RunPlan) -> str:
     """The text of :func:`write_cloud_data` (its first line names the run)."""
-    L = float(plan.side)
-    d = plan.classes.per_particle_diameters()
-    t = plan.classes.per_particle_types()
+    pk = plan.packing
+    L = (float(plan.side),) * 3 if pk is None else tuple(float(v) for v in pk.L)
+    d = plan.classes.per_particle_diameters() if pk is None else pk.diameters
+    t = plan.classes.per_particle_types() if pk is None else pk.types
     rho = plan.spec.material.density
-    lines = [f"lammps_triax cloud: {plan.spec.name}, seed {plan.spec.sample.seed}", "",
-             f"{plan.n} atoms", f"{len(plan.classes.diameters)} atom types", "",
-             f"0 {L!r} xlo xhi", f"0 {L!r} ylo yhi", f"0 {L!r} zlo zhi", "", "Atoms # sphere", ""]
+    title = (f"lammps_triax cloud: {plan.spec.name}, seed {plan.spec.sample.seed}" if pk is None else
+             f"lammps_triax packing: {plan.spec.name}, from {Path(pk.source).name}")
+    lines = [title, "", f"{plan.n} atoms", f"{len(plan.classes.diameters)} atom types", "",
+             f"0 {L[0]!r} xlo xhi", f"0 {L[1]!r} ylo yhi", f"0 {L[2]!r} zlo zhi", "", "Atoms # sphere", ""]
     for k, (x, y, z) in enumerate(plan.positions.tolist(), start=1):
         lines.append(f"{atom_id(k)} {t[k - 1]} {float(d[k - 1])!r} {rho!r} {x!r} {y!r} {z!r}")
     return "\n".join(lines) + "\n"

@@ -193,6 +193,8 @@ def plan_record(plan: RunPlan) -> dict:
                       "friction": plan.walls.params[0].mu, "servo_every": plan.walls.servo_every,
                       "max_velocity_m_per_s": plan.walls.max_velocity,
                       "inner_cutoff_m": plan.walls.inner_cutoff}} if plan.walls is not None else {}),
+        **({"packing": {"file": plan.packing.source, "box_m": plan.packing.L.tolist(),
+                        "e": plan.packing.void_ratio()}} if plan.packing is not None else {}),
     }
 
 

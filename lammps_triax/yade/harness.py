@@ -358,8 +358,9 @@ def compare_results(results: list[CheckResult], out: Path) -> tuple[Path, Path, 
 
 
 def yade_check(program, out, only=None, remaps: tuple = (), eps_end: Optional[float] = None, yade: bool = True,
-               progress: bool = True) -> tuple[Path, Path, list[Path]]:
-    """``lammps-triax yade-check``: every run of ``program`` in LAMMPS and YADE from the same state."""
+               progress: bool = True, from_yade_packing: bool = False) -> tuple[Path, Path, list[Path]]:
+    """``lammps-triax yade-check``: every run of ``program`` in LAMMPS and YADE from the same state
+    (``from_yade_packing``: each run starts from its cloud compressed in YADE, see packing_check)."""
     from ..program import load_program
     prog = load_program(program)
     runs = [r for r in prog.runs if not only or r.name in only]
@@ -377,6 +378,11 @@ def yade_check(program, out, only=None, remaps: tuple = (), eps_end: Optional[fl
         if not shear_stages(spec):
             print(f"{spec.name}: no drained or undrained stage, skipped")
             continue
+        if from_yade_packing:
+            from .packing_check import with_yade_packing
+            if progress:
+                print(f"{spec.name}: compressing its cloud in YADE and exporting the packing ...", flush=True)
+            spec = with_yade_packing(spec, base / spec.name / "yade_packing")
         if progress:
             print(f"{spec.name}: preparing in LAMMPS, then shearing in LAMMPS and YADE ...", flush=True)
         results += check_run(spec, base / spec.name, remaps=remaps, yade=yade, progress=progress)
@@ -385,7 +391,8 @@ def yade_check(program, out, only=None, remaps: tuple = (), eps_end: Optional[fl
 
 def _cli(args) -> int:
     csv_path, md_path, figs = yade_check(args.program, args.out, only=args.only, remaps=tuple(args.remap or ()),
-                                         eps_end=args.eps_end, yade=not args.no_yade, progress=not args.quiet)
+                                         eps_end=args.eps_end, yade=not args.no_yade, progress=not args.quiet,
+                                         from_yade_packing=args.from_yade_packing)
     print(md_path.read_text())
     for p in (csv_path, md_path, *figs):
         print(p)
@@ -401,5 +408,8 @@ def add_cli(subparsers) -> None:
                    help="also shear in LAMMPS with these kinematics (the evidence for numerics.remap)")
     p.add_argument("--eps-end", type=float, default=None, help="end every shear stage at this axial strain instead")
     p.add_argument("--no-yade", action="store_true", help="LAMMPS only (no YADE installed)")
+    p.add_argument("--from-yade-packing", action="store_true",
+                   help="start each run from its cloud compressed in YADE and exported as a packing file "
+                        "(sample.packing), then prepare and shear it in both codes")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cli)

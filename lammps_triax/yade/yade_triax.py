@@ -36,7 +36,10 @@ Job JSON (SI units; relative paths are relative to the job file's directory)
       "d50": m,                             # optional: diameter for I (default: d50 by mass)
       "stage": {...} or [{...}, {...}],     # one stage, or several run in sequence
       "out_csv": path,                      # history (or two-sphere) CSV
-      "save_state": path                    # optional: O.save() after the last stage (.yade.gz)
+      "save_state": path,                   # optional: O.save() after the last stage (.yade.gz)
+      "packing_csv": path                   # optional: the spheres after the last stage in the CSV
+                                            #   packing layout of lammps_triax.packing (box line, then
+                                            #   x,y,z,radius; periodic centres wrapped into the cell)
     }
 
 Stage keys::
@@ -498,9 +501,34 @@ class YadeTriaxJob:
         if self.job.get("save_state"):
             from yade import O
             O.save(resolve(self.job["save_state"], self.base))
+        if self.job.get("packing_csv"):
+            self.write_packing(resolve(self.job["packing_csv"], self.base))
         stem = os.path.splitext(self.out_csv)[0]
         with open(stem + ".summary.json", "w") as f:
             json.dump(self.summary, f, indent=2)
+
+    def write_packing(self, path):
+        """The spheres in lammps_triax.packing's CSV layout: '# box: xlo xhi ylo yhi zlo zhi', then
+        x,y,z,radius at full precision (a periodic cell's origin is 0; centres wrapped into it)."""
+        from yade import O
+        L = self.box()
+        if self.mode == "periodic":
+            lo = (0.0, 0.0, 0.0)
+        else:
+            ids, t = self.walls["ids"], self.walls["thickness"]
+            lo = tuple(O.bodies[ids[2 * a]].state.pos[a] + 0.5 * t for a in range(3))
+        rows = ["# lammps_triax packing, written by YADE (yade_triax.py) at step %d" % O.iter,
+                "# box: " + " ".join("%r %r" % (lo[a], lo[a] + L[a]) for a in range(3)), "x,y,z,radius"]
+        for i in self.sphere_ids:
+            b = O.bodies[i]
+            x = [b.state.pos[a] for a in range(3)]
+            if self.mode == "periodic":
+                x = [v % L[a] for a, v in enumerate(x)]
+            rows.append(",".join(repr(float(v)) for v in x + [self.radius[i]]))
+        tmp = path + ".tmp"
+        with open(tmp, "w") as f:
+            f.write("\n".join(rows) + "\n")
+        os.replace(tmp, path)
 
     def write_row(self, name, H0, V0, rate):
         from yade import O

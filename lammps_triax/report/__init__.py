@@ -1,0 +1,56 @@
+"""``lammps-triax report RUN_FOLDERS... --out DIR``: the study's figure set and claim table from run folders.
+
+:mod:`.runs` reads the folders, :mod:`.figures` draws the figures (by kind, and the study's Figures
+4.1–4.13), :mod:`.measures` holds the numbers that test a statement, :mod:`.claims` the statements.
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from ..io import atomic_write_text
+from .runs import ReportError, RunSet
+
+
+def make_report(paths, out, lab_dir=None, say=print) -> dict:
+    """The study's figures (``fig4_*.png``), figures by program and kind (``by_program/``) and claims.md
+    for the runs in ``paths``; returns
+    {"kind": [paths], "study": {number: (path, missing)}, "claims": path}."""
+    from . import claims as C
+    from .figures import LabCurves, kind_figures, study_figures
+    runs = RunSet.read(paths)
+    for r in runs.incomplete():
+        say(f"lammps-triax: warning: {r.key} is {r.status}"
+            + (f" ({r.reason})" if r.reason else "") + ": drawn dotted and marked incomplete")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    labs = LabCurves(lab_dir)
+    kind = kind_figures(runs, out / "by_program", labs)
+    study = study_figures(runs, out, labs)
+    claims_path = out / "claims.md"
+    atomic_write_text(claims_path, C.markdown(C.claims(runs, labs), runs))
+    return {"kind": kind, "study": study, "claims": claims_path}
+
+
+def _cli(args) -> int:
+    res = make_report(args.run_folders, args.out, args.lab_dir,
+                      say=lambda s: print(s, file=sys.stderr))
+    for p in res["kind"]:
+        print(p)
+    for num, (p, missing) in res["study"].items():
+        print(p if p else f"Figure {num}: not drawn (missing: {', '.join(missing)})")
+    print(res["claims"])
+    return 0
+
+
+def add_cli(subparsers) -> None:
+    p = subparsers.add_parser("report", help="the study's figures (4.1-4.13, and by kind) with lab curves, and "
+                                             "claims.md, from finished run folders")
+    p.add_argument("run_folders", type=Path, nargs="+",
+                   help="run folders, or folders of them (a program's, a whole --out of lammps-triax run)")
+    p.add_argument("--out", type=Path, required=True, help="folder for the PNGs and claims.md")
+    p.add_argument("--lab-dir", type=Path, default=None, help="KFS lab data folder (default ../shared/kfsdb)")
+    p.set_defaults(func=_cli)
+
+
+__all__ = ["ReportError", "RunSet", "make_report", "add_cli"]
