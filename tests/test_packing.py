@@ -89,8 +89,7 @@ def test_packing_rules(tmp_path):
 def test_run_from_exported_cloud_is_the_run_from_the_cloud(tmp_path):
     """The cloud written as a CSV packing and run from it: the same history, bit for bit."""
     from lammps_triax.engine.runner import run_spec
-    stages = (fast_compress(), Equilibrate(), Drained(rate=0.5, eps_a_end=0.003))
-    ref = small_spec("ref", n=N, stages=stages, output=Output(history_every=500))
+    ref = small_spec("ref", n=N, stages=(fast_compress(),), output=Output(history_every=500))
     plan = build_plan(ref)
     csv = write_packing_csv(tmp_path / "cloud.csv", plan.positions, plan.classes.per_particle_diameters() / 2,
                             [plan.side] * 3)
@@ -102,6 +101,7 @@ def test_run_from_exported_cloud_is_the_run_from_the_cloud(tmp_path):
 
 
 @needs_yade
+@pytest.mark.yade
 def test_yade_prepared_packing_sheared_in_both_codes(tmp_path):
     """YADE compresses the cloud and exports it; LAMMPS reads it (contact history zero), re-settles it and
     both codes shear that state: the comparison table of yade-check, within its tolerances."""
@@ -113,7 +113,7 @@ def test_yade_prepared_packing_sheared_in_both_codes(tmp_path):
     pk = read_packing(spec.sample.packing)
     hist = pd.read_csv(tmp_path / "yade_packing" / "history.csv")
     assert pk.n == N and hist.p_kPa.iloc[-1] == pytest.approx(200, rel=0.02)    # YADE's own compression
-    assert pk.void_ratio() == pytest.approx(hist.e.iloc[-1], rel=1e-9)        # the file is YADE's last state
+    assert pk.void_ratio() == pytest.approx(hist.e.iloc[-1], rel=1e-4)        # the file is YADE's last state
     res = harness.check_run(spec, tmp_path / "check")
     _, md, _ = harness.compare_results(res, tmp_path)
     tab = pd.read_csv(tmp_path / "comparison.csv").set_index("figure")

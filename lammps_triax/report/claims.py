@@ -13,6 +13,7 @@ whose test needs a run that is missing or not complete is "not testable".
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 from typing import Callable, Optional
 
@@ -23,20 +24,22 @@ from .figures import CYCLIC_SERIES, DENSITY_SERIES, DRAINED_SERIES, PERIODIC_SER
 from .runs import RunResult, RunSet
 
 TOL_STRAIN = 0.5     # % absolute
+_LIMITS_NOTE = re.compile(r"DEM limits at [0-9.]+ kPa: e_min ([0-9.]+), e_max ([0-9.]+)")
 TOL_REL = 0.10       # relative
 
 #: why our numbers may differ from the study's (named in the verdicts)
 WHY = {
     "rate": "rate: we shear at I = 1e-3 (0.887 /s at 200 kPa, checked against I/4), the study at 0.08 /s "
             "(I ≈ 9e-5; cyclic 0.001 /s)",
-    "rate_cyclic": "rate: our cyclic legs run at I = 1e-3 (0.887 /s), 890× the study's 0.001 /s; the reversal "
-                   "is checked every 10 steps, so the overshoot is a measure of our rate, not the study's",
+    "rate_cyclic": "rate: our cyclic legs run at I = 1e-3 (0.886 /s), ~890× the study's 0.001 /s; the load is "
+                   "checked for the reversal every 10 steps, so the overshoot measures our rate, not the study's",
     "kinematics": "kinematics: our periodic cell is YADE's affine cell (within 0.6 % of YADE in stiffness), "
                   "which the study's periodic runs also used",
     "boundary": "boundary: frictionless rigid walls, 1000 spheres, ~10 grains per side: wall layers are looser "
                 "(Z_inner differs from Z)",
-    "sample": "sample: 1000 spheres, our own cloud and calibration; the DEM's RD is against its own limits "
-              "(walls e_min 0.664, e_max 0.892; the study's 0.65, 0.88), so e0 differs from the study's Table 3.8–3.10",
+    "sample": "sample: 1000 spheres, our own cloud and density calibration; RD is against the DEM's own limit void "
+              "ratios (see 'DEM limits' below; the study's walls: 0.65, 0.88), so e0 differs from the study's "
+              "Tables 3.8–3.11",
     "stop": "stop: our cyclic stage stops at initial liquefaction (p′ ≤ 0.05 p′0 or 5 % double amplitude); "
             "the study goes on into post-liquefaction cycles",
     "nolab": "lab: TCUI7 is not in the KFS database folder (../shared/kfsdb), so there is no lab number",
@@ -74,6 +77,12 @@ def _short(key: str) -> str:
     return key.split("/", 1)[1]
 
 
+def _ready(runs: RunSet, keys, fig, statement, measure, why=""):
+    """(runs by key, None) when every run is there and complete, else (runs, the 'not testable' claim)."""
+    rs = _get(runs, keys)
+    return rs, (_untestable(fig, statement, measure, rs, why) if _missing(rs) else None)
+
+
 def _untestable(fig, statement, measure, rs, why="") -> Claim:
     bad = _missing(rs)
     state = ", ".join(f"{_short(k)} {'missing' if rs[k] is None else rs[k].status}" for k in bad)
@@ -85,9 +94,9 @@ def _untestable(fig, statement, measure, rs, why="") -> Claim:
 def drained_volume(runs: RunSet, labs: LabCurves) -> Claim:
     st = "The two loosest drained samples follow the lab's ε_v–ε_a; the densest dilates less than the lab."
     ms = "ε_v at ε_a = 5 / 10 / 20 % [%], rigid walls"
-    rs = _get(runs, DRAINED_SERIES)
-    if _missing(rs):
-        return _untestable("4.1", st, ms, rs)
+    rs, no = _ready(runs, DRAINED_SERIES, "4.1", st, ms)
+    if no:
+        return no
     ours, lab, diffs = [], [], []
     for k, r in rs.items():
         lc = labs.get(r.compare_with).curve
@@ -112,9 +121,9 @@ def drained_stress(runs: RunSet, labs: LabCurves) -> Claim:
     st = ("Drained q matches the lab at small strain (the contact stiffness is right); the peak q is missed, "
           "most for the densest sample.")
     ms = "q at ε_a = 1 %, peak q [kPa], rigid walls"
-    rs = _get(runs, DRAINED_SERIES)
-    if _missing(rs):
-        return _untestable("4.2", st, ms, rs)
+    rs, no = _ready(runs, DRAINED_SERIES, "4.2", st, ms)
+    if no:
+        return no
     ours, lab, small, peak = [], [], [], []
     for k, r in rs.items():
         c, lc = curve(r), labs.get(r.compare_with).curve
@@ -139,9 +148,9 @@ def critical_state(runs: RunSet, labs: LabCurves) -> Claim:
           "ultimate q.")
     ms = (f"ε_a from which |dε_v/dε_a| < {M.CS_RATE} (2 % windows) [%]; dε_v/dε_a over 20–25 %; q at 25 % "
           "(lab: at its last strain) [kPa]")
-    rs = _get(runs, DRAINED_SERIES)
-    if _missing(rs):
-        return _untestable("4.2", st, ms, rs)
+    rs, no = _ready(runs, DRAINED_SERIES, "4.2", st, ms)
+    if no:
+        return no
     ours, lab, qd, cs = [], [], [], []
     for k, r in rs.items():
         c, lc = curve(r), labs.get(r.compare_with).curve
@@ -176,9 +185,9 @@ def undrained_strength(runs: RunSet, labs: LabCurves, series=DENSITY_SERIES, fig
                        expect: Callable = lambda i, slope_ok, q_ok, below: (slope_ok and q_ok) if i < 2 else below
                        ) -> Claim:
     ms = "q at ε_a = 1 % (slope); q at the lab's last strain [kPa]"
-    rs = _get(runs, series)
-    if _missing(rs):
-        return _untestable(fig, st, ms, rs)
+    rs, no = _ready(runs, series, fig, st, ms)
+    if no:
+        return no
     ours, lab, parts, okk = [], [], [], []
     for i, (k, r) in enumerate(rs.items()):
         lc = labs.get(r.compare_with).curve
@@ -198,9 +207,9 @@ def loose_qss(runs: RunSet, labs: LabCurves) -> Claim:
     st = ("Undrained RD 0.35 (walls): the quasi-steady state and the SSL slope match the lab; the instability "
           "point is not reached (q stays above the lab's at the same p′).")
     ms = "p′ and q at the QSS [kPa]; q at the instability state (IS) [kPa]; SSL slope q/p′ over the last 1 % of ε_a"
-    rs = _get(runs, DENSITY_SERIES[:1])
-    if _missing(rs):
-        return _untestable("4.4", st, ms, rs)
+    rs, no = _ready(runs, DENSITY_SERIES[:1], "4.4", st, ms)
+    if no:
+        return no
     r = next(iter(rs.values()))
     lc = labs.get(r.compare_with).curve
     d, lq = M.qss(curve(r)), M.qss(lc)
@@ -237,9 +246,9 @@ def _qss_table(rs: dict, labs: LabCurves):
 def dense_no_qss(runs: RunSet, labs: LabCurves) -> Claim:
     st = "Undrained RD 0.62 and RD 0.88 (walls) reach neither the quasi-steady state nor the instability point."
     ms = f"p′_min/p′0; QSS = p′ falls by ≥ {100 * M.QSS_DROP:g} % of p′0 and rises again; IS = a q peak before it"
-    rs = _get(runs, DENSITY_SERIES[1:])
-    if _missing(rs):
-        return _untestable("4.4", st, ms, rs)
+    rs, no = _ready(runs, DENSITY_SERIES[1:], "4.4", st, ms)
+    if no:
+        return no
     ours, lab, reached, _ = _qss_table(rs, labs)
     ok = not any(reached)
     return Claim("4.4", st, ms, "; ".join(ours), "; ".join(lab),
@@ -249,9 +258,9 @@ def dense_no_qss(runs: RunSet, labs: LabCurves) -> Claim:
 
 def _z_claim(runs, series, fig, st, loose_first: bool) -> Claim:
     ms = "Z at start / minimum (at ε_a, p′) / end; ε_a of p′_min"
-    rs = _get(runs, series)
-    if _missing(rs):
-        return _untestable(fig, st, ms, rs)
+    rs, no = _ready(runs, series, fig, st, ms)
+    if no:
+        return no
     ours, oks = [], []
     for i, (k, r) in enumerate(rs.items()):
         c = curve(r)
@@ -286,9 +295,9 @@ def pressure_path(runs, labs) -> Claim:
     st = ("Undrained, p′0 200/300/400 kPa (walls): the 400 kPa sample loses some p′, towards the lab's QSS; all "
           "three follow the lab's SSL slope.")
     ms = "p′_min/p′0; SSL slope q/p′ over the last 1 % of ε_a (DEM vs lab)"
-    rs = _get(runs, PRESSURE_SERIES)
-    if _missing(rs):
-        return _untestable("4.7", st, ms, rs)
+    rs, no = _ready(runs, PRESSURE_SERIES, "4.7", st, ms)
+    if no:
+        return no
     ours, lab, m_ok = [], [], []
     drops = []
     for k, r in rs.items():
@@ -315,9 +324,9 @@ def periodic_vs_walls(runs: RunSet, labs: LabCurves) -> Claim:
     st = ("Periodic cell (Table 3.11): RD 0.62 comes closer to the lab's q at its last strain than with walls; "
           "the densest is lower but follows the lab's initial part better than with walls.")
     ms = "q at the lab's last strain and at ε_a = 1 %: periodic / walls / lab [kPa]"
-    rs = _get(runs, PERIODIC_SERIES[1:] + DENSITY_SERIES[1:])
-    if _missing(rs):
-        return _untestable("4.9", st, ms, rs)
+    rs, no = _ready(runs, PERIODIC_SERIES[1:] + DENSITY_SERIES[1:], "4.9", st, ms)
+    if no:
+        return no
     (kp2, p2), (kp6, p6), (kw2, w2), (kw6, w6) = rs.items()
     l2, l6 = labs.get(p2.compare_with).curve, labs.get(p6.compare_with).curve
     _, qp2, lq2 = _q_at_lab_end(p2, l2)
@@ -343,9 +352,9 @@ def periodic_paths(runs: RunSet, labs: LabCurves) -> Claim:
     st = ("Periodic cell: the loosest sample becomes unstable near the SSL; RD 0.62 approaches the lab's QSS in "
           "part; neither reproduces the lab fully.")
     ms = "p′_min/p′0, QSS reached (periodic; lab)"
-    rs = _get(runs, PERIODIC_SERIES[:2])
-    if _missing(rs):
-        return _untestable("4.10", st, ms, rs)
+    rs, no = _ready(runs, PERIODIC_SERIES[:2], "4.10", st, ms)
+    if no:
+        return no
     ours, lab, reached, lreached = _qss_table(rs, labs)
     r5 = next(iter(rs.values()))
     d5 = M.qss(curve(r5))
@@ -418,7 +427,7 @@ def overshoot(runs: RunSet, labs: LabCurves) -> Claim:
         if rr is None or rr.cycles is None:
             continue
         c = rr.cycles
-        per = c[["overshoot_max", "overshoot_min"]].max(axis=1)
+        per = c[["overshoot_max", "overshoot_min"]].max(axis=1)      # |q| at the reversals / q_amp
         ours.append(f"{_short(k)}: max {np.nanmax(per):.3f}, mean {np.nanmean(per):.3f} over {len(c)} cycles")
     mx = float(np.nanmax(r.cycles[["overshoot_max", "overshoot_min"]].to_numpy()))
     ok = mx > 1.01
@@ -499,6 +508,17 @@ def markdown(rows: list[Claim], runs: RunSet) -> str:
     for c in rows:
         lines.append("| " + " | ".join(_cell(x) for x in (c.figure, c.statement, c.measure, c.ours, c.lab, c.verdict,
                                                             c.why)) + " |")
+    lims = {}
+    for r in runs.runs.values():
+        m = _LIMITS_NOTE.search(r.spec.get("notes", "") or "")
+        lim = (float(m.group(1)), float(m.group(2))) if m else (
+            (r.limits["e_min"], r.limits["e_max"]) if r.limits else None)
+        if lim:
+            lims.setdefault(r.boundary, lim)
+    lines += ["", "## DEM limits", "", "RD of the DEM samples is (e_max − e0)/(e_max − e_min) with these limits at "
+              "100 kPa (μ_prep 0 and 0.51, lammps_triax.preparation): "
+              + "; ".join(f"{b}: e_min {a:.4f}, e_max {c:.4f}" for b, (a, c) in sorted(lims.items()))
+              + ". The study's rigid-wall limits: e_min 0.65, e_max 0.88 (its Table 3.7)."]
     lines += ["", "## Runs and rates", "", "| run | status | boundary | p′0 [kPa] | e0 | RD | shear | rate [1/s] | I | checked |",
               "|---|---|---|---|---|---|---|---|---|---|"]
     for r in sorted(runs.runs.values(), key=lambda r: r.key):

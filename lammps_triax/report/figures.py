@@ -14,6 +14,7 @@ N is the continuous cycle count of :func:`lammps_triax.plots.cycle_number`.
 """
 from __future__ import annotations
 
+import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional, Sequence
@@ -116,7 +117,8 @@ def _draw_panel(ax, spec: PanelSpec, entries, labs: LabCurves, thin=()):
     if spec.title:
         ax.set_title(spec.title, loc="left", fontsize=10)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=6.5)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=6.5)
 
 
 def draw(panels: Sequence[PanelSpec], entries, labs: LabCurves, path: Path, suptitle: str = "",
@@ -126,17 +128,19 @@ def draw(panels: Sequence[PanelSpec], entries, labs: LabCurves, path: Path, supt
     n = len(panels)
     cols = n if n <= 3 else 2
     rows = int(np.ceil(n / cols))
-    fig = Figure(figsize=(4.8 * cols, 4.0 * rows + (0.4 if note else 0)))
+    fig = Figure(figsize=(max(4.8 * cols, 6.4), 4.0 * rows + (0.5 if note else 0)))
     axes = np.atleast_1d(fig.subplots(rows, cols)).ravel()
     for k, (ax, spec) in enumerate(zip(axes, panels)):
         _draw_panel(ax, spec, per_panel[k] if per_panel else entries, labs, () if per_panel else thin)
     for ax in axes[n:]:
         ax.set_visible(False)
+    w = fig.get_figwidth()                         # characters per inch at these font sizes: ~13 and ~19
     if suptitle:
-        fig.suptitle(suptitle, fontsize=10)
+        fig.suptitle(textwrap.fill(suptitle, int(13 * w)), fontsize=9.5)
+    note = textwrap.fill(note, int(19 * w)) if note else ""
     if note:
-        fig.text(0.01, 0.005, note, fontsize=6.5, va="bottom", wrap=True)
-    fig.tight_layout(rect=(0, 0.05 if note else 0, 1, 1))
+        fig.text(0.01, 0.005, note, fontsize=6.5, va="bottom")
+    fig.tight_layout(rect=(0, 0.025 * (1 + note.count("\n")) + 0.02 if note else 0, 1, 1))
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     return path

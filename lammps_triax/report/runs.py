@@ -112,10 +112,9 @@ class RunResult:
     def rate(self) -> dict:
         """The first shear stage's rate (1/s), I, where it came from and whether I is in the checked range."""
         for st in self.record.get("plan", {}).get("stages", []):
-            if st.get("index") == self.stage_index:
-                rr = st.get("rate_record", {})
-                return {"rate": st.get("rate"), "I": rr.get("inertial_number"), "from": rr.get("rate_from"),
-                        "verified": rr.get("rate_verified")}
+            if st.get("index") == self.stage_index:   # run.json's plan holds the stage's rate record flat
+                return {"rate": st.get("rate"), "I": st.get("inertial_number"), "from": st.get("rate_from"),
+                        "verified": st.get("rate_verified")}
         return {}
 
     @property

@@ -241,6 +241,15 @@ def material_dict(spec: RunSpec) -> dict:
     return {"Ec": m.Ec, "nu_c": m.nu_c, "mu": m.friction, "beta": m.beta, "eta": m.eta, "rho": m.density}
 
 
+def boundary_job(state: PackingState, spec: RunSpec) -> dict:
+    """The job's ``cell`` (periodic) or ``walls`` entry for a state."""
+    if state.walls is None:
+        return {"cell": [float(v) for v in state.cell]}
+    w = spec.sample.walls
+    return {"walls": {"lo": list(state.walls[0]), "hi": list(state.walls[1]), "mu": w.friction,
+                      "young": w.Ec if w.Ec is not None else spec.material.Ec}}
+
+
 def yade_job(state: PackingState, spec: RunSpec, stage, every: int, name: str = "yade") -> dict:
     """The YADE job for one shear stage from an exported state (files spheres.csv, contacts.csv)."""
     from ..engine.plan import build_plan
@@ -249,13 +258,7 @@ def yade_job(state: PackingState, spec: RunSpec, stage, every: int, name: str = 
     job = {"name": name, "spheres_csv": "spheres.csv", "contacts_csv": "contacts.csv",
            "material": material_dict(spec), "damping": spec.material.damping,
            # LAMMPS runs the time step the template writes (12 digits); YADE gets the same number
-           "dt": float(_g(plan.dt)), "d50": plan.d50, "out_csv": "history.csv"}
-    if state.walls is None:
-        job["cell"] = [float(v) for v in state.cell]
-    else:
-        w = spec.sample.walls
-        job["walls"] = {"lo": list(state.walls[0]), "hi": list(state.walls[1]), "mu": w.friction,
-                        "young": w.Ec if w.Ec is not None else spec.material.Ec}
+           "dt": float(_g(plan.dt)), "d50": plan.d50, "out_csv": "history.csv", **boundary_job(state, spec)}
     st = {"kind": stage.kind, "name": stage.kind, "rate": stage.rate, "eps_a_end": stage.eps_a_end,
           "output_every": every, "max_steps": 10 ** 9}
     if stage.kind == "drained":

@@ -47,13 +47,8 @@ def yade_packing(spec: RunSpec, folder: Path, timeout: float = harness.YADE_TIME
            "dt": float(_g(plan.dt)), "d50": plan.d50, "out_csv": "history.csv", "packing_csv": PACKING_FILE,
            "stage": {"kind": "isotropic", "p0_Pa": spec.sample.p0, "tol": getattr(comp, "tol", 0.01),
                      "unbalanced": getattr(comp, "unbalanced", 0.01), "output_every": 1000,
-                     "max_steps": getattr(comp, "max_steps", 2_000_000)}}
-    if state.walls is None:
-        job["cell"] = [float(v) for v in state.cell]
-    else:
-        w = spec.sample.walls
-        job["walls"] = {"lo": list(state.walls[0]), "hi": list(state.walls[1]), "mu": w.friction,
-                        "young": w.Ec if w.Ec is not None else spec.material.Ec}
+                     "max_strain_rate": getattr(comp, "max_rate", 1.0),   # the compress stage's servo cap
+                     "max_steps": getattr(comp, "max_steps", 2_000_000)}, **harness.boundary_job(state, spec)}
     harness.run_yade(state, job, folder, timeout=timeout)
     return folder / PACKING_FILE
 
