@@ -162,6 +162,20 @@ def rate_note(runs) -> str:
     return "; ".join(seen)
 
 
+def resolution_note(runs) -> str:
+    """Cyclic runs: history rows against load legs (few rows per leg draw straight lines between reversals)."""
+    out = []
+    for r in runs:
+        if r is None or r.stage_kind != "cyclic":
+            continue
+        rev = r.path / f"stage{r.stage_index}_reversals.csv"
+        steps = pd.read_csv(rev).step.to_numpy() if rev.is_file() else np.array([])
+        if len(steps) > 1:
+            every = r.spec.get("output", {}).get("history_every")
+            out.append(f"{r.name}: a history row every {every} steps, a load leg ~{np.median(np.diff(steps)):.0f} steps")
+    return ("between the reversal states (exact) the curves join history rows; " + "; ".join(out)) if out else ""
+
+
 def kind_figures(runs: RunSet, out: Path, labs: LabCurves) -> list[Path]:
     """One figure per program and shear kind, every run of that program in it."""
     paths = []
@@ -257,7 +271,7 @@ def study_figures(runs: RunSet, out: Path, labs: LabCurves, figures=STUDY_FIGURE
         if all(r is None for r in entries + thin):
             done[f.number] = (None, missing)
             continue
-        note = "; ".join(x for x in (f.note, rate_note(entries + thin),
+        note = "; ".join(x for x in (f.note, rate_note(entries + thin), resolution_note(entries),
                                      ("missing: " + ", ".join(missing)) if missing else "") if x)
         path = draw(f.panels, entries, labs, out / f.file, f"Figure {f.number}: {f.caption}", thin=thin, note=note,
                     per_panel=[entries, thin] if f.split else None)
