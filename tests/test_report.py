@@ -60,7 +60,7 @@ def test_claim_numbers_from_the_raw_files():
         lev = np.interp(10.0, lc.eps1_pct, lc.epsv_pct)
         ours = c.ours.split(f"{name}: ")[1].split(";")[0].split(" / ")
         theirs = c.lab.split(f"{lab}: ")[1].split(";")[0].split(" / ")
-        assert float(ours[1]) == pytest.approx(ev, abs=0.01) and float(theirs[1]) == pytest.approx(lev, abs=0.01)
+        assert float(ours[1]) == pytest.approx(ev, abs=0.006) and float(theirs[1]) == pytest.approx(lev, abs=0.006)
 
 
 def test_bad_input_is_one_line_and_failed_runs_are_marked(tmp_path, capsys):

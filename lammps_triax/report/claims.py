@@ -20,7 +20,8 @@ from typing import Callable, Optional
 import numpy as np
 
 from . import measures as M
-from .figures import CYCLIC_SERIES, DENSITY_SERIES, DRAINED_SERIES, PERIODIC_SERIES, PRESSURE_SERIES, LabCurves, curve
+from .figures import (CYCLIC_SERIES, DENSITY_SERIES, DP, DRAINED_SERIES, PERIODIC_SERIES, PRESSURE_SERIES, LabCurves,
+                      curve)
 from .runs import RunResult, RunSet
 
 TOL_STRAIN = 0.5     # % absolute
@@ -102,8 +103,8 @@ def drained_volume(runs: RunSet, labs: LabCurves) -> Claim:
         lc = labs.get(r.compare_with).curve
         d = [M.at(curve(r), "eps_v", e) for e in (0.05, 0.10, 0.20)]
         lv = [M.at(lc, "eps_v", e) for e in (0.05, 0.10, 0.20)]
-        ours.append(f"{_short(k)}: " + " / ".join(M.fmt(v, 2) for v in d))
-        lab.append(f"{r.compare_with}: " + " / ".join(M.fmt(v, 2) for v in lv))
+        ours.append(f"{_short(k)}: " + " / ".join(f"{v:.2f}" for v in d))
+        lab.append(f"{r.compare_with}: " + " / ".join(f"{v:.2f}" for v in lv))
         diffs.append(np.array(d) - np.array(lv))
     loose_ok = all(np.all(np.abs(x) <= TOL_STRAIN) for x in diffs[:2])
     dense_less = diffs[2][-1] > TOL_STRAIN     # less negative ε_v: less dilative
@@ -143,6 +144,10 @@ def drained_stress(runs: RunSet, labs: LabCurves) -> Claim:
                  "" if small_ok else WHY["sample"] + "; " + WHY["boundary"])
 
 
+def _cs(e_cs: float, end: float) -> str:
+    return f"{e_cs:.3g} %" if math.isfinite(e_cs) else f"not reached by {100 * end:.1f} %"
+
+
 def critical_state(runs: RunSet, labs: LabCurves) -> Claim:
     st = ("DEM reaches the critical state near ε_a = 20 %, the lab only near 30–35 %; both end at the same "
           "ultimate q.")
@@ -157,18 +162,26 @@ def critical_state(runs: RunSet, labs: LabCurves) -> Claim:
         e_cs, le_cs = M.cs_strain(c), M.cs_strain(lc)
         lend = M.end_strain(lc)
         q25, lqe = M.at(c, "q_kPa", min(0.25, M.end_strain(c))), M.at(lc, "q_kPa", lend)
-        ours.append(f"{_short(k)}: {M.fmt(e_cs)} %, {M.fmt(M.dilatancy(c, 0.20, 0.25), 2)}, {q25:.0f}")
-        lab.append(f"{r.compare_with}: {M.fmt(le_cs)} % (test ends at {100 * lend:.1f} %), "
+        ours.append(f"{_short(k)}: {_cs(e_cs, M.end_strain(c))}, {M.fmt(M.dilatancy(c, 0.20, 0.25), 2)}, {q25:.0f}")
+        lab.append(f"{r.compare_with}: {_cs(le_cs, lend)}, "
                    f"{M.fmt(M.dilatancy(lc, 0.20, min(0.25, lend)), 2)}, {lqe:.0f}")
         qd.append(M.rel(q25, lqe))
         cs.append(e_cs)
     cs_ok = all(math.isfinite(x) and x <= 25 for x in cs)
     q_ok = all(abs(x) <= TOL_REL for x in qd)
+    m_walls = [M.eta_end(curve(r)) for r in rs.values()]
+    per = [runs.get(DP, k.split("/")[1]) for k in rs]
+    m_per = [M.eta_end(curve(r)) for r in per if r is not None and r.complete]
+    m_lab = [M.eta_end(labs.get(r.compare_with).curve) for r in rs.values()]
     verdict = (("agrees" if cs_ok and q_ok else "differs") +
-               f": DEM at critical state from {', '.join(M.fmt(x) for x in cs)} % (loose → dense); "
-               f"ultimate q vs lab {', '.join(f'{100 * x:+.0f} %' for x in qd)}")
-    return Claim("4.2", st, ms, "; ".join(ours), "; ".join(lab), verdict,
-                 "" if cs_ok and q_ok else WHY["rate"] + "; " + WHY["boundary"])
+               f": DEM at critical state from {', '.join(M.fmt(x) + ' %' if math.isfinite(x) else 'not reached' for x in cs)} (loose → dense); "
+               f"ultimate q vs lab {', '.join(f'{100 * x:+.0f} %' for x in qd)}; q/p′ at the end: walls "
+               f"{', '.join(f'{x:.3f}' for x in m_walls)}" + (f", periodic {', '.join(f'{x:.3f}' for x in m_per)}" if m_per else "")
+               + f", lab {', '.join(f'{x:.3f}' for x in m_lab)}")
+    why = ("the DEM's ultimate stress ratio is the same with walls and in the periodic cell, so the boundary does not "
+           "explain it; the study's own DEM ended at q = 500 kPa (q/p′ 1.36, its chapter 5); " + WHY["rate"]
+           + "; " + WHY["sample"])
+    return Claim("4.2", st, ms, "; ".join(ours), "; ".join(lab), verdict, "" if cs_ok and q_ok else why)
 
 
 # ---------------------------------------------------------------------------------------- undrained

@@ -180,12 +180,16 @@ def shear_spec(spec: RunSpec, stage, remap: Optional[str] = None, every: Optiona
     return spec.replace(stages=preparation_stages(spec) + (stage,), numerics=num, output=out)
 
 
-def prepare(spec: RunSpec, folder: Path, progress: bool = False) -> Path:
-    """LAMMPS preparation of the run (resumable); returns the restart after its last stage."""
+def prepare(spec: RunSpec, folder: Path, progress: bool = False, cache_dir: Optional[Path] = None) -> Path:
+    """LAMMPS preparation of the run (resumable); returns the restart after its last stage.  A first
+    stage the preparation cache ``cache_dir`` holds (a density calibration's compression) is not
+    computed again (``runner.run_spec(first_stage_from)``: the same stage, byte for byte)."""
     from ..engine.runner import run_spec
+    from ..preparation import first_stage_folder
     prep = spec.replace(stages=preparation_stages(spec),
                         output=dataclasses.replace(spec.output, restart_each_stage=True))
-    rec = run_spec(prep, folder, resume=True, progress=progress)
+    first = first_stage_folder(prep, cache_dir) if cache_dir is not None and Path(cache_dir).is_dir() else None
+    rec = run_spec(prep, folder, resume=True, progress=progress, first_stage_from=first)
     last = rec["stages"][-1]
     return folder / last["restart"]
 
@@ -304,11 +308,11 @@ class CheckResult:
 
 
 def check_run(spec: RunSpec, out: Path, remaps: tuple = (), yade: bool = True, progress: bool = False,
-              timeout: float = YADE_TIMEOUT_S) -> list[CheckResult]:
+              timeout: float = YADE_TIMEOUT_S, cache_dir: Optional[Path] = None) -> list[CheckResult]:
     """Prepare one run in LAMMPS, then shear the same state in YADE and LAMMPS (the run's own
     kinematics and each of ``remaps``); histories under ``out``."""
     out = Path(out)
-    restart = prepare(spec, out / "prep", progress=progress)
+    restart = prepare(spec, out / "prep", progress=progress, cache_dir=cache_dir)
     state = export_from_restart(spec, restart, out / "export")
     sxx, syy, szz = state.stress
     initial = {"p_kPa": (sxx + syy + szz) / 3e3, "q_kPa": (szz - 0.5 * (sxx + syy)) / 1e3, "Z": state.coordination}
@@ -388,7 +392,8 @@ def yade_check(program, out, only=None, remaps: tuple = (), eps_end: Optional[fl
             spec = with_yade_packing(spec, base / spec.name / "yade_packing")
         if progress:
             print(f"{spec.name}: preparing in LAMMPS, then shearing in LAMMPS and YADE ...", flush=True)
-        results += check_run(spec, base / spec.name, remaps=remaps, yade=yade, progress=progress)
+        results += check_run(spec, base / spec.name, remaps=remaps, yade=yade, progress=progress,
+                             cache_dir=Path(out) / "_preparation")
     return compare_results(results, base)
 
 
