@@ -373,8 +373,9 @@ def periodic_paths(runs: RunSet, labs: LabCurves) -> Claim:
     d5 = M.qss(curve(r5))
     ok = d5["p_min"] / d5["p0"] < 1 - M.QSS_DROP
     return Claim("4.10", st, ms, "; ".join(ours), "; ".join(lab),
-                 ("agrees" if ok else "differs") + f": the loosest periodic sample's p′ falls to "
-                 f"{d5['p_min'] / d5['p0']:.2f} p′0", "" if ok else WHY["sample"])
+                 ("agrees" if ok else "differs") + f": the loosest periodic sample's p′ never falls below "
+                 f"{d5['p_min'] / d5['p0']:.2f} p′0 (no instability); at the walls' μ_prep the periodic cell packs "
+                 f"denser (e0 {r5.e0:.3f})", "" if ok else WHY["sample"])
 
 
 def ssl_all(runs: RunSet, labs: LabCurves) -> Claim:

@@ -99,7 +99,7 @@ def _draw_panel(ax, spec: PanelSpec, entries, labs: LabCurves, thin=()):
             lc = lab.curve[[spec.x, spec.y]].dropna()
             if len(lc):
                 ax.plot(lc[spec.x] * _scale(spec.x), lc[spec.y] * _scale(spec.y), "--", color=c, lw=1.1,
-                        label=f"lab {lab.id}, RD {lab.ID0:.2f}")
+                        label=f"lab {lab.id}, " + (f"RD {lab.ID0:.2f}" if np.isfinite(lab.ID0) else "RD not recorded"))
     for k, run in enumerate(thin):
         if run is None:
             continue

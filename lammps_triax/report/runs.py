@@ -224,7 +224,7 @@ def write_limits_json(limits_csv, path) -> Path:
     """``limits.json`` ({boundary: {e_min, e_max, p_kPa}}) from the ``limits.csv`` of ``lammps-triax limits``."""
     from ..io import atomic_write_json
     t = pd.read_csv(limits_csv)
-    t = t[t.p_kPa == t.p_kPa.min()]
+    t = t[t["limit"].isin(("e_min", "e_max"))]       # the first row of each μ_prep series
     out = {}
     for b, g in t.groupby("boundary"):
         lim = dict(zip(g["limit"], g["e"]))
