@@ -180,12 +180,16 @@ def shear_spec(spec: RunSpec, stage, remap: Optional[str] = None, every: Optiona
     return spec.replace(stages=preparation_stages(spec) + (stage,), numerics=num, output=out)
 
 
-def prepare(spec: RunSpec, folder: Path, progress: bool = False) -> Path:
-    """LAMMPS preparation of the run (resumable); returns the restart after its last stage."""
+def prepare(spec: RunSpec, folder: Path, progress: bool = False, cache_dir: Optional[Path] = None) -> Path:
+    """LAMMPS preparation of the run (resumable); returns the restart after its last stage.  A first
+    stage the preparation cache ``cache_dir`` holds (a density calibration's compression) is not
+    computed again (``runner.run_spec(first_stage_from)``: the same stage, byte for byte)."""
     from ..engine.runner import run_spec
+    from ..preparation import first_stage_folder
     prep = spec.replace(stages=preparation_stages(spec),
                         output=dataclasses.replace(spec.output, restart_each_stage=True))
-    rec = run_spec(prep, folder, resume=True, progress=progress)
+    first = first_stage_folder(prep, cache_dir) if cache_dir is not None and Path(cache_dir).is_dir() else None
+    rec = run_spec(prep, folder, resume=True, progress=progress, first_stage_from=first)
     last = rec["stages"][-1]
     return folder / last["restart"]
 
@@ -241,6 +245,15 @@ def material_dict(spec: RunSpec) -> dict:
     return {"Ec": m.Ec, "nu_c": m.nu_c, "mu": m.friction, "beta": m.beta, "eta": m.eta, "rho": m.density}
 
 
+def boundary_job(state: PackingState, spec: RunSpec) -> dict:
+    """The job's ``cell`` (periodic) or ``walls`` entry for a state."""
+    if state.walls is None:
+        return {"cell": [float(v) for v in state.cell]}
+    w = spec.sample.walls
+    return {"walls": {"lo": list(state.walls[0]), "hi": list(state.walls[1]), "mu": w.friction,
+                      "young": w.Ec if w.Ec is not None else spec.material.Ec}}
+
+
 def yade_job(state: PackingState, spec: RunSpec, stage, every: int, name: str = "yade") -> dict:
     """The YADE job for one shear stage from an exported state (files spheres.csv, contacts.csv)."""
     from ..engine.plan import build_plan
@@ -249,13 +262,7 @@ def yade_job(state: PackingState, spec: RunSpec, stage, every: int, name: str = 
     job = {"name": name, "spheres_csv": "spheres.csv", "contacts_csv": "contacts.csv",
            "material": material_dict(spec), "damping": spec.material.damping,
            # LAMMPS runs the time step the template writes (12 digits); YADE gets the same number
-           "dt": float(_g(plan.dt)), "d50": plan.d50, "out_csv": "history.csv"}
-    if state.walls is None:
-        job["cell"] = [float(v) for v in state.cell]
-    else:
-        w = spec.sample.walls
-        job["walls"] = {"lo": list(state.walls[0]), "hi": list(state.walls[1]), "mu": w.friction,
-                        "young": w.Ec if w.Ec is not None else spec.material.Ec}
+           "dt": float(_g(plan.dt)), "d50": plan.d50, "out_csv": "history.csv", **boundary_job(state, spec)}
     st = {"kind": stage.kind, "name": stage.kind, "rate": stage.rate, "eps_a_end": stage.eps_a_end,
           "output_every": every, "max_steps": 10 ** 9}
     if stage.kind == "drained":
@@ -301,11 +308,11 @@ class CheckResult:
 
 
 def check_run(spec: RunSpec, out: Path, remaps: tuple = (), yade: bool = True, progress: bool = False,
-              timeout: float = YADE_TIMEOUT_S) -> list[CheckResult]:
+              timeout: float = YADE_TIMEOUT_S, cache_dir: Optional[Path] = None) -> list[CheckResult]:
     """Prepare one run in LAMMPS, then shear the same state in YADE and LAMMPS (the run's own
     kinematics and each of ``remaps``); histories under ``out``."""
     out = Path(out)
-    restart = prepare(spec, out / "prep", progress=progress)
+    restart = prepare(spec, out / "prep", progress=progress, cache_dir=cache_dir)
     state = export_from_restart(spec, restart, out / "export")
     sxx, syy, szz = state.stress
     initial = {"p_kPa": (sxx + syy + szz) / 3e3, "q_kPa": (szz - 0.5 * (sxx + syy)) / 1e3, "Z": state.coordination}
@@ -358,8 +365,9 @@ def compare_results(results: list[CheckResult], out: Path) -> tuple[Path, Path, 
 
 
 def yade_check(program, out, only=None, remaps: tuple = (), eps_end: Optional[float] = None, yade: bool = True,
-               progress: bool = True) -> tuple[Path, Path, list[Path]]:
-    """``lammps-triax yade-check``: every run of ``program`` in LAMMPS and YADE from the same state."""
+               progress: bool = True, from_yade_packing: bool = False) -> tuple[Path, Path, list[Path]]:
+    """``lammps-triax yade-check``: every run of ``program`` in LAMMPS and YADE from the same state
+    (``from_yade_packing``: each run starts from its cloud compressed in YADE, see packing_check)."""
     from ..program import load_program
     prog = load_program(program)
     runs = [r for r in prog.runs if not only or r.name in only]
@@ -377,15 +385,22 @@ def yade_check(program, out, only=None, remaps: tuple = (), eps_end: Optional[fl
         if not shear_stages(spec):
             print(f"{spec.name}: no drained or undrained stage, skipped")
             continue
+        if from_yade_packing:
+            from .packing_check import with_yade_packing
+            if progress:
+                print(f"{spec.name}: compressing its cloud in YADE and exporting the packing ...", flush=True)
+            spec = with_yade_packing(spec, base / spec.name / "yade_packing")
         if progress:
             print(f"{spec.name}: preparing in LAMMPS, then shearing in LAMMPS and YADE ...", flush=True)
-        results += check_run(spec, base / spec.name, remaps=remaps, yade=yade, progress=progress)
+        results += check_run(spec, base / spec.name, remaps=remaps, yade=yade, progress=progress,
+                             cache_dir=Path(out) / "_preparation")
     return compare_results(results, base)
 
 
 def _cli(args) -> int:
     csv_path, md_path, figs = yade_check(args.program, args.out, only=args.only, remaps=tuple(args.remap or ()),
-                                         eps_end=args.eps_end, yade=not args.no_yade, progress=not args.quiet)
+                                         eps_end=args.eps_end, yade=not args.no_yade, progress=not args.quiet,
+                                         from_yade_packing=args.from_yade_packing)
     print(md_path.read_text())
     for p in (csv_path, md_path, *figs):
         print(p)
@@ -401,5 +416,8 @@ def add_cli(subparsers) -> None:
                    help="also shear in LAMMPS with these kinematics (the evidence for numerics.remap)")
     p.add_argument("--eps-end", type=float, default=None, help="end every shear stage at this axial strain instead")
     p.add_argument("--no-yade", action="store_true", help="LAMMPS only (no YADE installed)")
+    p.add_argument("--from-yade-packing", action="store_true",
+                   help="start each run from its cloud compressed in YADE and exported as a packing file "
+                        "(sample.packing), then prepare and shear it in both codes")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cli)
