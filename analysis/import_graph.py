@@ -106,9 +106,9 @@ def cycles(edges) -> list[list[str]]:
 #: the layers of today's layout, lowest first: what to simulate, how to run it, what it means, the
 #: command line; an import from a lower layer into a higher one is a back-edge
 LAYERS = (("model", ("validation", "rates", "specs", "psd", "contact", "program", "invariants", "cloud", "io",
-                     "subvolume")),
+                     "subvolume", "packing")),
           ("run", ("_mpi", "engine", "preparation", "sweep", "bench")),
-          ("meaning", ("history", "cyclic", "analysis", "lab", "discrepancy", "plots", "yade")),
+          ("meaning", ("history", "cyclic", "analysis", "lab", "discrepancy", "plots", "yade", "report")),
           ("interface", ("cli", "__main__")))
 
 

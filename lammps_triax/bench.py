@@ -491,7 +491,7 @@ def add_cli(sub) -> None:
                    help="programs (files or folders) for the time-to-solution section, run as one command")
     b.add_argument("--jobs", type=int, default=2,
                    help="workers of the time-to-solution run; the sweep scaling runs on 1 .. JOBS local workers")
-    from .cli import add_scheduler_option
+    from .engine.executor import add_scheduler_option
     add_scheduler_option(b)
     b.add_argument("--neigh", nargs="+", default=["nsq", "bin"], choices=["nsq", "bin"],
                    help="neighbour-list styles of the scaling section")

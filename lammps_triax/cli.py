@@ -8,6 +8,7 @@ import sys
 import warnings
 from pathlib import Path
 
+from .engine.executor import add_scheduler_option
 from .validation import SpecError
 
 
@@ -41,14 +42,6 @@ def _plot(args) -> int:
     if not paths:
         raise SpecError(f"{args.run_dir}: no figure: history.csv has no rows of a stage the figures show")
     return 0
-
-
-def add_scheduler_option(parser) -> None:
-    """``--scheduler``: where a many-run command sends its runs (lammps_triax.engine.executor)."""
-    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                        help="a running Dask scheduler (tcp://HOST:PORT; its workers must see --out under the same "
-                             "path) or a dask-jobqueue cluster spec (FILE.toml); default: $LAMMPS_TRIAX_SCHEDULER, "
-                             "else --jobs local workers")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -503,7 +503,7 @@ def add_cli(subparsers) -> None:
                    help="compression curve pressures, Pa, starting at --p (default 100e3 ... 400e3)")
     p.add_argument("--out", type=Path, default=Path("runs/limits"), help="folder for limits.csv and the figure")
     p.add_argument("--jobs", type=int, default=1, help="compressions in parallel (local Dask worker processes)")
-    from .cli import add_scheduler_option
+    from .engine.executor import add_scheduler_option
     add_scheduler_option(p)
     p.add_argument("--cache", type=Path, default=None,
                    help="preparation cache (default OUT/../_preparation, the one 'lammps-triax run --out' uses)")

@@ -1315,7 +1315,7 @@ def add_cli(sub) -> None:
     d.add_argument("--maxiter", type=int, default=10, help="optimiser evaluations")
     d.add_argument("--p-ref", type=float, default=None, help="kPa, Hertz switch-on pressure (default: geometric mean p′0)")
     d.add_argument("--jobs", type=int, default=2, help="simulations in parallel (local Dask worker processes)")
-    from ..cli import add_scheduler_option
+    from ..engine.executor import add_scheduler_option
     add_scheduler_option(d)
     d.add_argument("--signature-seeds", nargs="*", type=int, help="seeds of the signature sweeps (default: first two)")
     d.add_argument("--calibration-seeds", nargs="*", type=int, help="seeds of the calibration (default: first two)")

@@ -117,6 +117,14 @@ def using(jobs: int = 1, scheduler: Optional[str] = None, **kw):
         yield ex
 
 
+def add_scheduler_option(parser) -> None:
+    """``--scheduler``: where a many-run command sends its runs (lammps_triax.engine.executor)."""
+    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                        help="a running Dask scheduler (tcp://HOST:PORT; its workers must see --out under the same "
+                             "path) or a dask-jobqueue cluster spec (FILE.toml); default: $LAMMPS_TRIAX_SCHEDULER, "
+                             "else --jobs local workers")
+
+
 def check_jobs(jobs) -> int:
     """``--jobs`` as an int ≥ 1, or a SpecError."""
     if not isinstance(jobs, int) or isinstance(jobs, bool) or jobs < 1:
