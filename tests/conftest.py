@@ -33,6 +33,22 @@ def with_fast_compress(program: str) -> str:
     return program.replace('kind = "compress"', f'kind = "compress"\n{keys}')
 
 
+def tiny_program(name: str = "tiny", n: int = 150, eps_a_end: float = 0.01) -> str:
+    """A TOML program of one small run: compress (the suite's settings) and a short drained shear."""
+    return with_fast_compress(f"""
+name = "{name}"
+[sample]
+n = {n}
+mu_prep = 0.3
+[[stages]]
+kind = "compress"
+[[stages]]
+kind = "drained"
+rate = 0.5
+eps_a_end = {eps_a_end}
+""")
+
+
 def small_spec(name="t", n=250, mu_prep=0.3, stages=None, seed=1, **kw):
     """A small periodic sample for tests (a few hundred spheres)."""
     from lammps_triax.specs import Drained, Equilibrate, Output, RunSpec, Sample

@@ -1,6 +1,5 @@
 """Core physics on small periodic samples: isotropic compression, drained shear, outputs."""
 import json
-import textwrap
 
 import numpy as np
 import pytest
@@ -8,7 +7,7 @@ import pytest
 from lammps_triax.history import read_history
 from lammps_triax.invariants import deviator_stress, mean_stress
 from lammps_triax.engine.plan import HISTORY_COLUMNS
-from conftest import with_fast_compress
+from conftest import tiny_program
 
 
 def test_isotropic_stage_ends_within_one_percent(quick_runs):
@@ -91,18 +90,7 @@ def test_run_record(quick_runs):
 def test_cli_run_writes_run_folder(tmp_path):
     from lammps_triax.cli import main
     prog = tmp_path / "tiny.toml"
-    prog.write_text(with_fast_compress(textwrap.dedent("""
-        name = "tiny"
-        [sample]
-        n = 150
-        mu_prep = 0.3
-        [[stages]]
-        kind = "compress"
-        [[stages]]
-        kind = "drained"
-        rate = 0.5
-        eps_a_end = 0.01
-    """)))
+    prog.write_text(tiny_program())
     assert main(["run", str(prog), "--out", str(tmp_path / "out"), "--quiet"]) == 0
     run = tmp_path / "out" / "tiny" / "tiny"
     for name in ("run.json", "history.csv", "input.lmp", "cloud.data", "stage1_compress.restart"):

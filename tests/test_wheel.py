@@ -5,28 +5,16 @@ import os
 import shutil
 import subprocess
 import sys
-import textwrap
 from pathlib import Path
 
 import pytest
 
-from conftest import ROOT, with_fast_compress
+from conftest import ROOT, tiny_program
 
 #: what the sdist carries (MANIFEST.in, pyproject.toml): enough to build the wheel
 SOURCES = ("lammps_triax", "templates", "pyproject.toml", "setup.py", "MANIFEST.in", "README.md")
 
-TINY = with_fast_compress(textwrap.dedent("""
-    name = "tiny"
-    [sample]
-    n = 150
-    mu_prep = 0.3
-    [[stages]]
-    kind = "compress"
-    [[stages]]
-    kind = "drained"
-    rate = 0.5
-    eps_a_end = 0.004
-"""))
+TINY = tiny_program(eps_a_end=0.004)
 
 
 def _env(**extra) -> dict:
