@@ -2,7 +2,7 @@
 
 The templates stay at the repository's top level (the project's fixed layout; an editable install
 reads them there), and a wheel or a non-editable ``pip install .`` carries a copy, so that an
-installed package renders its inputs from any folder (``lammps_triax.engine.render.templates_dir``).
+installed package renders its inputs from any folder (``lammps_triax.lammps.render.templates_dir``).
 Everything else is declared in pyproject.toml.
 """
 import shutil

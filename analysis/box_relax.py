@@ -32,9 +32,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from lammps_triax.engine.driver import LammpsSession  # noqa: E402
-from lammps_triax.engine.plan import build_plan  # noqa: E402
-from lammps_triax.specs import Compress, Numerics, Output, RunSpec, Sample  # noqa: E402
+from lammps_triax.lammps.driver import LammpsSession  # noqa: E402
+from lammps_triax.lammps.plan import build_plan  # noqa: E402
+from lammps_triax.model.specs import Compress, Numerics, Output, RunSpec, Sample  # noqa: E402
 
 P0 = 200e3
 

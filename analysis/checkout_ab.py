@@ -27,8 +27,8 @@ ROOT = Path(__file__).resolve().parents[1]
 RUN = r'''
 import hashlib, json, sys, time
 from pathlib import Path
-from lammps_triax.engine.runner import run_spec
-from lammps_triax.specs import Compress, Drained, Equilibrate, Output, RunSpec, Sample
+from lammps_triax.runs.runner import run_spec
+from lammps_triax.model.specs import Compress, Drained, Equilibrate, Output, RunSpec, Sample
 n, out = int(sys.argv[1]), Path(sys.argv[2])
 spec = RunSpec(name="ab", sample=Sample(n=n, mu_prep=0.2, p0=400e3, seed=1, cloud_solid_fraction=0.35),
                stages=(Compress(max_rate=4.0), Equilibrate(), Drained(rate=0.5, eps_a_end=float(sys.argv[3]))),

@@ -103,12 +103,16 @@ def cycles(edges) -> list[list[str]]:
     return out
 
 
-#: the layers of today's layout, lowest first: what to simulate, how to run it, what it means, the
-#: command line; an import from a lower layer into a higher one is a back-edge
-LAYERS = (("model", ("validation", "rates", "specs", "psd", "contact", "program", "invariants", "cloud", "io",
-                     "subvolume", "packing")),
-          ("run", ("_mpi", "engine", "preparation", "sweep", "bench")),
-          ("meaning", ("history", "cyclic", "analysis", "lab", "discrepancy", "plots", "yade", "report")),
+#: the layers, lowest first: "what to simulate" (model, lab), "how to run it" (lammps, postprocess,
+#: runs, workflows), "what it means" (discrepancy, report, yade), the command line; an import from a
+#: lower layer into a higher one is a back-edge; modules of one layer may import each other (no cycle)
+LAYERS = (("base", ("io", "_version")),
+          ("model", ("model", "lab")),
+          ("lammps", ("lammps",)),
+          ("postprocess", ("postprocess",)),
+          ("runs", ("runs",)),
+          ("workflows", ("workflows",)),
+          ("meaning", ("discrepancy", "report", "yade")),
           ("interface", ("cli", "__main__")))
 
 
@@ -121,7 +125,7 @@ def layer(mod: str) -> int:
 
 
 def group(mod: str) -> str:
-    """A module's top-level sub-package or module (lammps_triax.engine.plan -> lammps_triax.engine)."""
+    """A module's top-level sub-package or module (lammps_triax.lammps.plan -> lammps_triax.lammps)."""
     return ".".join(mod.split(".")[:2])
 
 

@@ -1,7 +1,7 @@
 """Side-by-side cost of the driver's affine-kinematics callback: numba kernel against numpy.
 
 The same compression (N spheres from a cloud to 50 kPa, periodic cell) is run in turn with the
-compiled kernel (lammps_triax.engine.kinematics.compiled_kernel) and with the numpy fallback
+compiled kernel (lammps_triax.lammps.kinematics.compiled_kernel) and with the numpy fallback
 (affine_force), ``--repeats`` times each, in one process; the histories must be byte-identical.
 Prints and writes the time per step and the time spent in the callback per step (median, min).
 
@@ -20,9 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from lammps_triax.engine import driver, kinematics
-from lammps_triax.engine.runner import run_spec
-from lammps_triax.specs import Compress, Output, RunSpec, Sample
+from lammps_triax.lammps import driver, kinematics
+from lammps_triax.runs.runner import run_spec
+from lammps_triax.model.specs import Compress, Output, RunSpec, Sample
 
 
 def _spec(n: int) -> RunSpec:

@@ -2,7 +2,7 @@
 
 Makes (once) a run whose isotropic compression is dumped every ``--every`` steps (300 spheres,
 ~1200 frames), then analyses the first 100 and the first 1000 frames of that stage with
-:func:`lammps_triax.analysis.run.analyse_stage`, each in a fresh process, and reports the
+:func:`lammps_triax.postprocess.run.analyse_stage`, each in a fresh process, and reports the
 process's peak resident set size (``ru_maxrss``) and its RSS right after the imports.
 
     python analysis/memory_flat.py --out runs/memory_flat
@@ -18,7 +18,7 @@ from pathlib import Path
 
 CHILD = r"""
 import json, resource, sys, time
-from lammps_triax.analysis.run import analyse_stage, stage_dumps, time_step, run_record
+from lammps_triax.postprocess.run import analyse_stage, stage_dumps, time_step, run_record
 import MDAnalysis.analysis.base, pandas  # imported before the baseline is taken
 def rss_kib():
     with open("/proc/self/status") as f:
@@ -35,8 +35,8 @@ print(json.dumps({"frames": len(df), "baseline_rss_MiB": base / 1024,
 
 
 def make_run(folder: Path, n: int, every: int) -> Path:
-    from lammps_triax.engine.runner import run_spec
-    from lammps_triax.specs import Compress, Output, RunSpec, Sample
+    from lammps_triax.runs.runner import run_spec
+    from lammps_triax.model.specs import Compress, Output, RunSpec, Sample
     if (folder / "run.json").exists() and json.loads((folder / "run.json").read_text()).get("status") == "complete":
         return folder
     spec = RunSpec(name="memory_flat", sample=Sample(n=n, mu_prep=0.3), stages=(Compress(),),

@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from lammps_triax.engine.export import collect, export_run, run_deck
-from lammps_triax.history import read_history, shear_figures
-from lammps_triax.specs import Compress, Drained, Equilibrate, Material, Numerics, Output, RunSpec, Sample
+from lammps_triax.runs.export import collect, export_run, run_deck
+from lammps_triax.postprocess.history import read_history, shear_figures
+from lammps_triax.model.specs import Compress, Drained, Equilibrate, Material, Numerics, Output, RunSpec, Sample
 
 STRAINS = (0.01, 0.02, 0.05)
 

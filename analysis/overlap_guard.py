@@ -19,9 +19,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from lammps_triax.engine.driver import LammpsSession  # noqa: E402
-from lammps_triax.engine.plan import build_plan  # noqa: E402
-from lammps_triax.specs import Compress, Equilibrate, Numerics, Output, RunSpec, Sample, Undrained  # noqa: E402
+from lammps_triax.lammps.driver import LammpsSession  # noqa: E402
+from lammps_triax.lammps.plan import build_plan  # noqa: E402
+from lammps_triax.model.specs import Compress, Equilibrate, Numerics, Output, RunSpec, Sample, Undrained  # noqa: E402
 
 
 def main(argv=None) -> int:

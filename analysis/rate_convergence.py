@@ -24,11 +24,11 @@ from pathlib import Path
 
 import pandas as pd
 
-from lammps_triax.history import SHEAR_FIGURES, shear_figures
-from lammps_triax.rates import rate_for_inertial_number
-from lammps_triax.specs import (Compress, Cyclic, Drained, Equilibrate, Grading, Material, Numerics, Output, RunSpec,
+from lammps_triax.postprocess.history import SHEAR_FIGURES, shear_figures
+from lammps_triax.model.rates import rate_for_inertial_number
+from lammps_triax.model.specs import (Compress, Cyclic, Drained, Equilibrate, Grading, Material, Numerics, Output, RunSpec,
                                 Sample, Undrained)
-from lammps_triax.sweep import run_specs
+from lammps_triax.workflows.sweep import run_specs
 
 STRAINS = (0.01, 0.02, 0.05, 0.10)
 COLUMNS = {"drained": SHEAR_FIGURES, "undrained": SHEAR_FIGURES[:2]}   # constant volume: no eps_v
@@ -118,7 +118,7 @@ def main(argv=None) -> int:
     head = [f"# Rate convergence: I = {a.I:.3g} against I/{a.factor:g}", "",
             f"{a.n} spheres, periodic, μ_prep {a.mu_prep} (cyclic: {a.cyclic_mu_prep}, q_amp {a.q_amp / 1e3:g} kPa), p′0 {p0 / 1e3:g} kPa, seeds {a.seeds}; rates "
             f"{rate_for_inertial_number(a.I, d50, rho, p0):.4g} and {rate_for_inertial_number(slow, d50, rho, p0):.4g} "
-            f"1/s at p′0 (I = ε̇ d50 √(ρ/p′), lammps_triax.rates).", ""]
+            f"1/s at p′0 (I = ε̇ d50 √(ρ/p′), lammps_triax.model.rates).", ""]
     all_rows, parts = [], []
     for k in a.kinds:
         t, md = table(rows, k, a.I, slow)

@@ -28,9 +28,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from lammps_triax.engine.runner import run_spec
-from lammps_triax.history import read_history
-from lammps_triax.specs import Compress, Equilibrate, Numerics, Output, RunSpec, Sample, Undrained
+from lammps_triax.runs.runner import run_spec
+from lammps_triax.postprocess.history import read_history
+from lammps_triax.model.specs import Compress, Equilibrate, Numerics, Output, RunSpec, Sample, Undrained
 
 STRAINS = (0.02, 0.05)
 

@@ -1,5 +1,5 @@
 """Time per particle-step at N = 1000 and 125,000 measured side by side: the bench's scaling
-script (lammps_triax.bench._SCALE_SCRIPT: the compressed 1000-sphere packing replicated k×k×k,
+script (lammps_triax.workflows.bench._SCALE_SCRIPT: the compressed 1000-sphere packing replicated k×k×k,
 drained loading) run interleaved, k = 1 and k = 5 in turn, ``--repeats`` times, one rank.
 
 The bench's scaling section times each size once; under load its ratio moves (1.84× with bin
@@ -17,7 +17,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from lammps_triax import bench
+from lammps_triax.workflows import bench
 
 
 def main() -> None:

@@ -36,8 +36,8 @@ sys.path.insert(0, str(ROOT))
 
 from lammps_triax.discrepancy.features import (curve_from_history, secant_modulus_MPa,  # noqa: E402
                                                stiffness_exponent)
-from lammps_triax.engine.runner import run_spec  # noqa: E402
-from lammps_triax.specs import Compress, Drained, Equilibrate, Material, Numerics, Output, RunSpec, Sample  # noqa: E402
+from lammps_triax.runs.runner import run_spec  # noqa: E402
+from lammps_triax.model.specs import Compress, Drained, Equilibrate, Material, Numerics, Output, RunSpec, Sample  # noqa: E402
 
 #: contact laws compared: name -> Material changes
 LAWS = {

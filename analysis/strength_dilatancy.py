@@ -30,9 +30,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from lammps_triax.discrepancy.features import curve_from_history, drained_features  # noqa: E402
-from lammps_triax.engine.runner import run_spec  # noqa: E402
-from lammps_triax.engine.driver import RunFailed  # noqa: E402
-from lammps_triax.specs import Compress, Drained, Equilibrate, Material, Numerics, Output, RunSpec, Sample  # noqa: E402
+from lammps_triax.runs.runner import run_spec  # noqa: E402
+from lammps_triax.lammps.driver import RunFailed  # noqa: E402
+from lammps_triax.model.specs import Compress, Drained, Equilibrate, Material, Numerics, Output, RunSpec, Sample  # noqa: E402
 
 #: contact laws compared: name -> Material changes (the shearing friction is material.friction)
 LAWS = {
@@ -83,7 +83,7 @@ def main(argv=None) -> int:
     ap.add_argument("--n", type=int, default=400)
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     ap.add_argument("--eps-end", type=float, default=0.25)
-    ap.add_argument("--inertial-number", type=float, default=1e-3, help="the checked I (lammps_triax.rates)")
+    ap.add_argument("--inertial-number", type=float, default=1e-3, help="the checked I (lammps_triax.model.rates)")
     ap.add_argument("--laws", nargs="*", default=list(LAWS))
     args = ap.parse_args(argv)
     runs = args.runs or args.out / "runs"

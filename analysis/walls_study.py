@@ -25,8 +25,8 @@ STUDY_WALLS = {"e_min": 0.65, "e_max": 0.88}
 
 
 def part_limits(args) -> dict:
-    from lammps_triax import preparation as prep
-    from lammps_triax.program import load_program
+    from lammps_triax.workflows import preparation as prep
+    from lammps_triax.model.program import load_program
     out = {}
     results = []
     for spec in load_program(ROOT / "programs/thesis/limits.toml").runs:
@@ -44,9 +44,9 @@ def part_limits(args) -> dict:
 
 
 def part_servo(args) -> dict:
-    from lammps_triax.engine.runner import run_spec
-    from lammps_triax.history import read_history
-    from lammps_triax.specs import Compress, Drained, Equilibrate, Output, RunSpec, Sample
+    from lammps_triax.runs.runner import run_spec
+    from lammps_triax.postprocess.history import read_history
+    from lammps_triax.model.specs import Compress, Drained, Equilibrate, Output, RunSpec, Sample
     p0 = 200e3
     spec = RunSpec(name="servo", sample=Sample(n=args.n, boundary="walls", mu_prep=args.mu, p0=p0),
                    stages=(Compress(), Equilibrate(), Drained(rate=args.rate, eps_a_end=args.eps)),
@@ -66,9 +66,9 @@ def part_servo(args) -> dict:
 
 
 def part_target(args) -> dict:
-    from lammps_triax import preparation as prep
-    from lammps_triax.engine.runner import run_spec
-    from lammps_triax.specs import Compress, Equilibrate, Output, RunSpec, Sample
+    from lammps_triax.workflows import preparation as prep
+    from lammps_triax.runs.runner import run_spec
+    from lammps_triax.model.specs import Compress, Equilibrate, Output, RunSpec, Sample
     spec = RunSpec(name=f"target_rd{args.rd:g}", sample=Sample(n=args.n, boundary="walls", target_rd=args.rd),
                    stages=(Compress(), Equilibrate()), output=Output(history_every=1000))
     resolved = prep.resolve_targets(spec, cache_dir=args.out / "_preparation", say=print)

@@ -28,7 +28,7 @@ import numpy as np
 import pandas as pd
 
 from lammps_triax.io import atomic_write_text
-from lammps_triax.specs import Compress, Drained, Equilibrate, Output, RunSpec, Sample, Undrained
+from lammps_triax.model.specs import Compress, Drained, Equilibrate, Output, RunSpec, Sample, Undrained
 from lammps_triax.yade import compare, harness
 
 #: name -> preparation friction (the quick program's loose and dense samples)

@@ -1,5 +1,5 @@
 import sys
 
-from .cli import main
+from lammps_triax.cli import main
 
 sys.exit(main())

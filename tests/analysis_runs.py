@@ -3,7 +3,7 @@
 Made on demand, once per session (``analysis_runs`` fixture in conftest.py).  Strain-controlled
 stages are sized to a whole number of history intervals, so that every stage starts on a
 history row: the first frame of a stage is where dumps and rows see the same configuration
-(lammps_triax.analysis.run explains why later frames are one deformation step ahead).
+(lammps_triax.postprocess.run explains why later frames are one deformation step ahead).
 """
 from __future__ import annotations
 
@@ -18,12 +18,12 @@ N = 200
 
 def time_step() -> float:
     """Δt of the samples below (it depends on the particles only)."""
-    from lammps_triax.engine.plan import build_plan
+    from lammps_triax.lammps.plan import build_plan
     return build_plan(small_spec("dt", n=N, mu_prep=0.3)).dt
 
 
 def spec(kind: str):
-    from lammps_triax.specs import Cyclic, Drained, Equilibrate, Numerics, Output, Sample, Undrained
+    from lammps_triax.model.specs import Cyclic, Drained, Equilibrate, Numerics, Output, Sample, Undrained
     out = Output(history_every=EVERY, dump_every=EVERY)
     prep = (fast_compress(), Equilibrate())
     if kind in ("drained", "undrained"):
@@ -54,7 +54,7 @@ class RunCache:
 
     def __call__(self, kind: str) -> Path:
         if kind not in self._done:
-            from lammps_triax.engine.runner import run_spec
+            from lammps_triax.runs.runner import run_spec
             folder = self.base / kind
             run_spec(spec(kind), folder, progress=False)
             self._done[kind] = folder

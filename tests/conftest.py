@@ -23,7 +23,7 @@ def fast_compress(**kw):
     (σ ≈ 0), then closes at 8 /s instead of 1 /s: a 250-sphere compression takes 9,000-25,000
     steps instead of 60,000-112,000 (70-80 % of a test run's steps); e0 moves by -0.014 to +0.022,
     about a small sample's seed scatter.  Programs keep the default protocol."""
-    from lammps_triax.specs import Compress
+    from lammps_triax.model.specs import Compress
     return Compress(**(FAST_COMPRESS | kw))
 
 
@@ -51,7 +51,7 @@ eps_a_end = {eps_a_end}
 
 def small_spec(name="t", n=250, mu_prep=0.3, stages=None, seed=1, **kw):
     """A small periodic sample for tests (a few hundred spheres)."""
-    from lammps_triax.specs import Drained, Equilibrate, Output, RunSpec, Sample
+    from lammps_triax.model.specs import Drained, Equilibrate, Output, RunSpec, Sample
     stages = stages if stages is not None else (fast_compress(), Equilibrate(), Drained(rate=0.5, eps_a_end=0.03))
     sample = kw.pop("sample", None) or Sample(n=n, mu_prep=mu_prep, seed=seed)
     return RunSpec(name=name, sample=sample, stages=tuple(stages), output=kw.pop("output", Output(history_every=500)), **kw)
@@ -60,11 +60,11 @@ def small_spec(name="t", n=250, mu_prep=0.3, stages=None, seed=1, **kw):
 @pytest.fixture(scope="session")
 def quick_runs(tmp_path_factory):
     """A loose and a dense small drained run, shared by several tests (runs once per session)."""
-    from lammps_triax.engine.runner import run_spec
+    from lammps_triax.runs.runner import run_spec
     base = tmp_path_factory.mktemp("quick")
     out = {}
     for label, mu in (("loose", 0.51), ("dense", 0.0)):
-        from lammps_triax.specs import Drained, Equilibrate
+        from lammps_triax.model.specs import Drained, Equilibrate
         spec = small_spec(label, n=300, mu_prep=mu,
                           stages=(fast_compress(), Equilibrate(), Drained(rate=0.5, eps_a_end=0.05)))
         run_spec(spec, base / label, progress=False)

@@ -1,10 +1,10 @@
-"""lammps_triax.analysis: the sample's state recomputed from the dumps, against hand-built
+"""lammps_triax.postprocess: the sample's state recomputed from the dumps, against hand-built
 packings (known contacts, forces, rattlers, fabric) and against history.csv of small runs.
 
 Where a dump frame and a history row see the same configuration (the first frame of every
 stage; every frame of a wall run, where nothing moves the particles at the end of a step) they
 must agree to 1e-6 (stresses) and exactly (Z); the other frames of periodic runs are one
-deformation step ahead of their rows (lammps_triax.analysis.run), which is checked as such:
+deformation step ahead of their rows (lammps_triax.postprocess.run), which is checked as such:
 the axial strain differs by exactly rate·Δt and the stresses by less than the stiffest
 possible response to that step (whatever numerics.remap; with the default "affine" the
 constant-volume stages in fact agree to 1e-9 on every frame, drained ones to ~5e-6).
@@ -16,10 +16,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from lammps_triax.analysis import analyse_run, compare_with_history, history_with_stage_index, open_atoms, open_contacts
-from lammps_triax.analysis import measures as M
-from lammps_triax.analysis.readers import DumpTable, positions
-from lammps_triax.contact import normal_stiffness
+from lammps_triax.postprocess import analyse_run, compare_with_history, history_with_stage_index, open_atoms, open_contacts
+from lammps_triax.postprocess import measures as M
+from lammps_triax.postprocess.readers import DumpTable, positions
+from lammps_triax.model.contact import normal_stiffness
 
 from analysis_runs import EVERY, N, RATE, time_step
 
@@ -45,8 +45,8 @@ def handbuilt_positions() -> np.ndarray:
 @pytest.fixture(scope="module")
 def handbuilt(tmp_path_factory):
     """One frame of dumps (the dumps macro of templates/macros.j2) of the packing in a triclinic cell."""
-    from lammps_triax._mpi import lammps_module
-    from lammps_triax.engine.render import environment
+    from lammps_triax.lammps.mpi import lammps_module
+    from lammps_triax.lammps.render import environment
     d = tmp_path_factory.mktemp("handbuilt")
     x = handbuilt_positions()
     lines = ["units si", "atom_style sphere", "atom_modify map array sort 0 0.0", "boundary p p p",
@@ -74,7 +74,7 @@ def handbuilt(tmp_path_factory):
         lmp.close()
     u = open_atoms(d / "dump.1_hand.atoms.lammpstrj")
     contacts = open_contacts(d / "dump.1_hand.contacts")
-    from lammps_triax.analysis.state import SampleState
+    from lammps_triax.postprocess.state import SampleState
     ana = SampleState(u, contacts).run()
     return SimpleNamespace(dir=d, u=u, contacts=contacts, row=ana.results.df.iloc[0], volume=volume, x=x)
 
@@ -265,8 +265,8 @@ def test_walls_run_matches_history_on_every_frame(analysis_runs):
     walls' box differs from them by the particles' unbalanced forces only (frictionless walls):
     σ_kk = σ_kk,wall + (1/V) Σ_p F_p,k (x_p,k − x̄_k), F_p the sum of the contact forces on p.
     """
-    from lammps_triax.analysis.walls import wall_contacts
-    from lammps_triax.subvolume import inner_box, slab_product_volume
+    from lammps_triax.postprocess.walls import wall_contacts
+    from lammps_triax.postprocess.subvolume import inner_box, slab_product_volume
     run = analysis_runs("walls")
     m = compare_with_history(analysed(run), history_with_stage_index(run))
     assert len(m) >= 100 and (m[m.stage == "drained"].C_wall > 0).all()
@@ -322,7 +322,7 @@ def test_inner_box_void_ratio_of_a_periodic_sample(analysis_runs):
     """An inner box two diameters in from the faces of a periodic cell: the same packing, so
     e_inner is close to e; a margin below the largest radius is refused (images would reach in)."""
     run = analysis_runs("drained")
-    from lammps_triax.analysis.run import analyse_stage, stage_dumps
+    from lammps_triax.postprocess.run import analyse_stage, stage_dumps
     sd = [s for s in stage_dumps(run) if s.label == "drained"][0]
     r0 = np.asarray(DumpTable(sd.atoms).frame(0).data.radius)
     a = analyse_stage(sd, margin=float(4 * r0.mean()))
@@ -338,7 +338,7 @@ def test_memory_stays_flat_with_many_frames(tmp_path):
     frames' worth plus one result row per frame; the files themselves are 8× larger
     (analysis/memory_flat.py measures the process's peak RSS on a real run)."""
     import tracemalloc
-    from lammps_triax.analysis.state import SampleState
+    from lammps_triax.postprocess.state import SampleState
     rng = np.random.default_rng(0)
     n, c, L = 100, 300, 0.05
     x = rng.uniform(0, L, (n, 3)).tolist()

@@ -89,7 +89,7 @@ def test_jobs_below_one(capsys, prog, tmp_path):
 
 @failure_mode("Ctrl-C (SIGINT) during `run`", "one line `lammps-triax: interrupted; resume with --resume`, exit 130 (no KeyboardInterrupt traceback); run.json says failed: interrupted (SIGINT / Ctrl-C)")
 def test_ctrl_c_is_one_line(capsys, prog, tmp_path, monkeypatch):
-    import lammps_triax.engine.batch as batch
+    import lammps_triax.workflows.batch as batch
 
     def interrupted(*a, **k):
         raise KeyboardInterrupt
@@ -135,7 +135,7 @@ def measured(tmp_path):
 @pytest.fixture
 def no_simulation(monkeypatch):
     """Fail the test if a diagnosis gets as far as its first simulation."""
-    import lammps_triax.sweep as sweep
+    import lammps_triax.workflows.sweep as sweep
 
     def refuse(*a, **k):
         raise AssertionError("a simulation was started before the inputs were checked")

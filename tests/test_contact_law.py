@@ -4,10 +4,10 @@ import math
 import numpy as np
 import pytest
 
-from lammps_triax._mpi import lammps_module
-from lammps_triax.contact import (all_pairs, normal_stiffness, pair_params, rolling_moment_cap_coefficient,
+from lammps_triax.lammps.mpi import lammps_module
+from lammps_triax.model.contact import (all_pairs, normal_stiffness, pair_params, rolling_moment_cap_coefficient,
                                   rolling_stiffness)
-from lammps_triax.engine.render import environment
+from lammps_triax.lammps.render import environment
 
 EC, NU, MU, BETA, ETA = 200e6, 0.3, 0.5, 0.05, 0.25
 R1, R2 = 0.004, 0.006

@@ -13,10 +13,10 @@ import pandas as pd
 import pytest
 
 from conftest import fast_compress, small_spec
-from lammps_triax.engine.driver import RunFailed
-from lammps_triax.engine.runner import run_spec
-from lammps_triax.history import read_history
-from lammps_triax.specs import Cyclic, Equilibrate, Output
+from lammps_triax.lammps.driver import RunFailed
+from lammps_triax.runs.runner import run_spec
+from lammps_triax.postprocess.history import read_history
+from lammps_triax.model.specs import Cyclic, Equilibrate, Output
 
 #: with the default (affine) cell kinematics the loose 250-sphere sample liquefies in about 5
 #: cycles at 40 kPa (with remap x already at 30 kPa)
@@ -119,7 +119,7 @@ def test_leg_on_its_budget_is_an_error(tmp_path):
 
 def test_exported_deck_reverses_at_the_same_steps(liquefied, tmp_path):
     """The deck's label/jump loop runs the same rendered reversal as the Python driver."""
-    from lammps_triax.engine.export import collect, export_run, run_deck
+    from lammps_triax.runs.export import collect, export_run, run_deck
     deck = tmp_path / "deck"
     export_run(cyclic_spec("loose"), deck)
     res = run_deck(deck, timeout=600)

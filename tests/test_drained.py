@@ -4,9 +4,9 @@ import json
 import numpy as np
 import pytest
 
-from lammps_triax.history import read_history
-from lammps_triax.invariants import deviator_stress, mean_stress
-from lammps_triax.engine.plan import HISTORY_COLUMNS
+from lammps_triax.postprocess.history import read_history
+from lammps_triax.model.invariants import deviator_stress, mean_stress
+from lammps_triax.lammps.plan import HISTORY_COLUMNS
 from conftest import tiny_program
 
 

@@ -12,9 +12,9 @@ import pandas as pd
 import pytest
 
 from conftest import fast_compress, small_spec
-from lammps_triax.engine.runner import run_spec
-from lammps_triax.history import read_history
-from lammps_triax.specs import DSS, Equilibrate, Numerics, Output
+from lammps_triax.runs.runner import run_spec
+from lammps_triax.postprocess.history import read_history
+from lammps_triax.model.specs import DSS, Equilibrate, Numerics, Output
 
 TAU_AMP = 15e3   # Pa; the fast-compressed sample (conftest.fast_compress) holds it for two cycles, 20e3 not
 

@@ -1,4 +1,4 @@
-"""The one executor (lammps_triax.engine.executor, Dask) against real processes: a `dask scheduler`
+"""The one executor (lammps_triax.workflows.executor, Dask) against real processes: a `dask scheduler`
 with two `dask worker` processes on 127.0.0.1, the embedded LocalCluster of `--jobs`, a worker
 killed mid-run, Ctrl-C and SIGTERM of the client; and, where this machine runs Slurm, a
 dask-jobqueue SLURMCluster and the exported decks' job array.
@@ -104,7 +104,7 @@ def base(tmp_path_factory):
 @pytest.fixture(scope="module")
 def reference(base):
     """The program run here, run after run (no cluster): {run: history bytes}."""
-    from lammps_triax.engine.batch import run_program
+    from lammps_triax.workflows.batch import run_program
     assert run_program(base / "two.toml", base / "ref", progress=False) == 0
     return {r: (base / "ref" / "two" / r / "history.csv").read_bytes() for r in RUNS}
 
@@ -245,8 +245,8 @@ def test_ctrl_c_of_a_serial_run_stops_it_at_the_end_of_its_chunk(base, reference
 
 SWEEP = """
 import sys
-from lammps_triax.program import load_program
-from lammps_triax.sweep import run_specs
+from lammps_triax.model.program import load_program
+from lammps_triax.workflows.sweep import run_specs
 specs = load_program(sys.argv[1]).runs
 try:
     res = run_specs(specs, sys.argv[2], jobs=2)
@@ -261,8 +261,8 @@ def test_sigterm_of_a_sweep_stops_it_and_a_second_sweep_continues_the_runs(base,
     """The diagnosis' path (sweep.run_specs on the embedded cluster): SIGTERM of the client stops
     both runs within a chunk (executor.Interrupted); the same sweep again continues them from
     their last completed stage and ends with the undisturbed histories."""
-    from lammps_triax.program import load_program
-    from lammps_triax.sweep import run_folder
+    from lammps_triax.model.program import load_program
+    from lammps_triax.workflows.sweep import run_folder
     out = base / "sweep"
     specs = load_program(base / "two.toml").runs
     script = base / "sweep.py"
@@ -322,7 +322,7 @@ def test_slurm_cluster_study_and_the_decks_job_array(base, reference):
     their jobs.txt, finish and collect into complete run folders with the driver's numbers."""
     pytest.importorskip("dask_jobqueue")
     import pandas as pd
-    from lammps_triax.engine.export import collect, export_program
+    from lammps_triax.runs.export import collect, export_program
     spec = base / "slurm_cluster.toml"
     spec.write_text(textwrap.dedent(f"""
         kind = "slurm"

@@ -8,8 +8,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from lammps_triax.engine.export import collect, export_program, run_deck
-from lammps_triax.engine.batch import run_program
+from lammps_triax.runs.export import collect, export_program, run_deck
+from lammps_triax.workflows.batch import run_program
 from conftest import with_fast_compress
 
 HERE = Path(__file__).resolve().parent
@@ -82,7 +82,7 @@ def test_collect_makes_a_run_folder(deck_and_python):
         assert s["end_step"] == r["end_step"]
         assert s["p"] == pytest.approx(r["p"], rel=1e-12)
     assert rec["summary"]["drained"]["q_peak_kPa"] == pytest.approx(ref["summary"]["drained"]["q_peak_kPa"])
-    from lammps_triax.plots import plot_run
+    from lammps_triax.report.plots import plot_run
     assert plot_run(deck)  # the analysis side reads the deck's folder like a Python run
 
 
@@ -101,7 +101,7 @@ def test_failing_deck_is_collected_as_failed(tmp_path):
 def test_mpi_two_ranks_deck_equals_python_driver(tmp_path):
     """`mpirun -np 2 lmp -in in.lmp` and `mpirun -np 2 python -m lammps_triax run` execute the same
     commands on the same decomposition: identical histories; run.json records 2 ranks."""
-    from lammps_triax._mpi import mpi_env, mpirun_executable
+    from lammps_triax.lammps.mpi import mpi_env, mpirun_executable
     prog = tmp_path / "small.toml"
     # what is compared is the executed commands, not the physics: a smaller, less settled sample
     # and a short shear keep this 2-rank test quick (at 200 spheres it took over two minutes)
@@ -127,7 +127,7 @@ def test_serial_preparation_split_reproduces_the_whole_deck(deck_and_python, tmp
     """`export --prepare-serial`: prep.lmp (compress, equilibrate) then shear.lmp (from the
     preparation's restart) give the history of the one-piece deck, bit for bit, and collect reads
     both logs as one run."""
-    from lammps_triax.engine.export import PREP_DECK, SHEAR_DECK, SHEAR_LOG
+    from lammps_triax.runs.export import PREP_DECK, SHEAR_DECK, SHEAR_LOG
     whole, _ = deck_and_python
     prog = tmp_path / "small.toml"
     prog.write_text(SMALL)
@@ -149,8 +149,8 @@ def test_serial_preparation_split_reproduces_the_whole_deck(deck_and_python, tmp
 
 
 def test_prepare_serial_needs_a_shear_stage(tmp_path):
-    from lammps_triax.engine.export import export_run
-    from lammps_triax.program import program_from_dict
+    from lammps_triax.runs.export import export_run
+    from lammps_triax.model.program import program_from_dict
     spec = program_from_dict({"name": "p", "sample": {"n": 200}, "stages": [{"kind": "compress"}]}).runs[0]
     with pytest.raises(ValueError, match="preparation stages followed by a shear stage"):
         export_run(spec, tmp_path / "d", prepare_serial=True)

@@ -29,7 +29,7 @@ from lammps_triax.discrepancy import mechanisms as M
 from lammps_triax.discrepancy.pipeline import Options, run_study
 from lammps_triax.discrepancy.ranking import rank_mechanisms
 from lammps_triax.discrepancy.synthetic import Noise, TestDef, generate, write_measured
-from lammps_triax.specs import Compress, Drained, Equilibrate, Output, RunSpec, Sample
+from lammps_triax.model.specs import Compress, Drained, Equilibrate, Output, RunSpec, Sample
 
 EPS = 0.04
 RATE = 0.5

@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pandas as pd
 
-from lammps_triax.history import shear_figures
+from lammps_triax.postprocess.history import shear_figures
 
 
 def test_shear_figures_on_a_linear_history():

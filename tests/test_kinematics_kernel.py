@@ -1,6 +1,6 @@
 """The compiled affine-kinematics kernel gives numpy's reference forces bit for bit.
 
-The driver's callback uses :func:`lammps_triax.engine.kinematics.compiled_kernel` (numba) where
+The driver's callback uses :func:`lammps_triax.lammps.kinematics.compiled_kernel` (numba) where
 numpy's :func:`affine_force` is the reference and the fallback; the deck computes the same
 formula with LAMMPS atom-style variables, and tests/test_export.py checks driver against deck.
 Here the kernel meets numpy on cases a run produces and on the edges of the sign test
@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lammps_triax.engine import kinematics as K
+from lammps_triax.lammps import kinematics as K
 
 
 def _case(rng, n, tilt, edges=False):

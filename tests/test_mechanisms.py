@@ -15,12 +15,12 @@ import sys
 import numpy as np
 import pytest
 
-from lammps_triax import contact
+from lammps_triax.model import contact
 from lammps_triax.discrepancy import mechanisms as M
-from lammps_triax.engine.plan import build_plan
-from lammps_triax.engine.render import environment
-from lammps_triax.specs import Material, RunSpec, Sample
-from lammps_triax.validation import SpecError
+from lammps_triax.lammps.plan import build_plan
+from lammps_triax.lammps.render import environment
+from lammps_triax.model.specs import Material, RunSpec, Sample
+from lammps_triax.model.validation import SpecError
 
 D50 = 0.14e-3 * 70          # DEM d50 of the thesis grading (m)
 RHO = 2650.0
@@ -107,7 +107,7 @@ def _pair_lines(pairs, friction) -> str:
 
 def _two_spheres(material: Material, r: float, gap: float, friction: float = 0.34):
     """LAMMPS with two equal spheres (type 1, radius r) at centre distance 2r − gap, our pair lines."""
-    from lammps_triax._mpi import lammps_module
+    from lammps_triax.lammps.mpi import lammps_module
     pairs = contact.extend_pairs(
         contact.all_pairs([r], material.Ec, material.nu_c, friction, material.beta, material.eta), [r], material, D50)
     lm = lammps_module()

@@ -1,5 +1,5 @@
 """The notebooks in analysis/ run headless (nbclient) against small runs made here, and the
-figures of a run (lammps_triax.plots) come out for drained and cyclic runs."""
+figures of a run (lammps_triax.report.plots) come out for drained and cyclic runs."""
 from pathlib import Path
 
 import numpy as np
@@ -41,7 +41,7 @@ def test_cyclic_walkthrough_notebook(analysis_runs):
 
 
 def test_plot_run_with_lab_overlay_and_cycle_figures(analysis_runs, tmp_path):
-    from lammps_triax.plots import cycle_number, plot_run
+    from lammps_triax.report.plots import cycle_number, plot_run
     kfs = ROOT.parent / "shared" / "kfsdb"
     lab = "TMD8" if (kfs / "tests.csv").exists() else None
     names = {p.name for p in plot_run(analysis_runs("drained"), lab=lab, out=tmp_path / "d", dumps=True)}

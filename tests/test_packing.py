@@ -10,10 +10,10 @@ import pytest
 
 from conftest import fast_compress, small_spec
 from lammps_triax.cli import main
-from lammps_triax.engine.plan import build_plan, cloud_data_text
-from lammps_triax.packing import read_packing, write_packing_csv
-from lammps_triax.specs import Drained, Equilibrate, Output, RunSpec, Sample
-from lammps_triax.validation import SpecError
+from lammps_triax.lammps.plan import build_plan, cloud_data_text
+from lammps_triax.model.packing import read_packing, write_packing_csv
+from lammps_triax.model.specs import Drained, Equilibrate, Output, RunSpec, Sample
+from lammps_triax.model.validation import SpecError
 
 needs_yade = pytest.mark.skipif(shutil.which("yade") is None, reason="yade executable not found")
 N = 150
@@ -88,7 +88,7 @@ def test_packing_rules(tmp_path):
 
 def test_run_from_exported_cloud_is_the_run_from_the_cloud(tmp_path):
     """The cloud written as a CSV packing and run from it: the same history, bit for bit."""
-    from lammps_triax.engine.runner import run_spec
+    from lammps_triax.runs.runner import run_spec
     ref = small_spec("ref", n=N, stages=(fast_compress(),), output=Output(history_every=500))
     plan = build_plan(ref)
     csv = write_packing_csv(tmp_path / "cloud.csv", plan.positions, plan.classes.per_particle_diameters() / 2,

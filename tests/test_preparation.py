@@ -5,9 +5,9 @@ import textwrap
 import numpy as np
 import pytest
 
-from lammps_triax import preparation as prep
-from lammps_triax.specs import Output, RunSpec, Sample
-from lammps_triax.subvolume import (slab_fraction, slab_product_volume, sphere_box_volume, sphere_box_volume_one,
+from lammps_triax.workflows import preparation as prep
+from lammps_triax.model.specs import Output, RunSpec, Sample
+from lammps_triax.postprocess.subvolume import (slab_fraction, slab_product_volume, sphere_box_volume, sphere_box_volume_one,
                                     sphere_volume, void_ratio_in_box)
 from conftest import fast_compress, with_fast_compress
 
@@ -62,7 +62,7 @@ def test_exact_volume_against_fine_voxels_where_the_slab_product_is_off():
 
 def test_random_spheres_against_voxels():
     """A random non-overlapping cloud cut by a box: exact sum against a 100³ voxel count."""
-    from lammps_triax.cloud import random_cloud
+    from lammps_triax.model.cloud import random_cloud
     rng = np.random.default_rng(3)
     d = rng.uniform(0.4, 1.6, 40)
     c = random_cloud(d, 5.0, seed=3, periodic=False)
@@ -218,9 +218,9 @@ def test_target_rd_run_reaches_its_rd(limits_both, cache, tmp_path):
     The targeted run starts after the calibration's last compression, which the cache holds: its
     history equals, byte for byte, that of the same run computed from its cloud in a folder
     without a cache."""
-    from lammps_triax.engine.batch import run_program
-    from lammps_triax.engine.runner import run_spec
-    from lammps_triax.specs import run_spec_from_dict
+    from lammps_triax.workflows.batch import run_program
+    from lammps_triax.runs.runner import run_spec
+    from lammps_triax.model.specs import run_spec_from_dict
     lim = limits_both["periodic"]
     prog, out = rd_program(tmp_path, cache, "rd", 0.5)
     prog.write_text(prog.read_text() + textwrap.dedent(SHORT_SHEAR))
@@ -256,8 +256,8 @@ def test_target_rd_run_reaches_its_rd(limits_both, cache, tmp_path):
 def test_first_stage_from_another_compression_is_not_used(limits_both, cache):
     """A cached compression with another μ_prep (or from another cloud) is not taken for a run's
     first stage, whatever folder is offered."""
-    from lammps_triax.engine.plan import build_plan
-    from lammps_triax.engine.runner import first_stage_source
+    from lammps_triax.lammps.plan import build_plan
+    from lammps_triax.runs.runner import first_stage_source
     dense = prep.Store(spec_for("walls"), cache).run_dir(0.0, [100e3])
     assert (dense / "run.json").exists()
     same, _ = first_stage_source(build_plan(spec_for("walls", mu_prep=0.0)), dense)

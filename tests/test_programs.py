@@ -4,10 +4,10 @@ import warnings
 
 import pytest
 
-from lammps_triax.engine.batch import density_stand_in
-from lammps_triax.engine.plan import build_plan
-from lammps_triax.program import load_program, program_from_dict
-from lammps_triax.validation import SpecError
+from lammps_triax.workflows.batch import density_stand_in
+from lammps_triax.lammps.plan import build_plan
+from lammps_triax.model.program import load_program, program_from_dict
+from lammps_triax.model.validation import SpecError
 
 from failure_modes import failure_mode
 
@@ -127,7 +127,7 @@ def test_at_least_25_distinct_bad_inputs():
 
 def test_python_api_gets_the_same_checks():
     """Specs built in Python (not from a program) are checked by build_plan before anything runs."""
-    from lammps_triax.specs import Material, Output, RunSpec, Sample
+    from lammps_triax.model.specs import Material, Output, RunSpec, Sample
     with pytest.raises(SpecError, match=r"material.Ec = -1.0 Pa is out of range"):
         build_plan(RunSpec(material=Material(Ec=-1.0), sample=Sample(n=300, mu_prep=0.3)))
     with pytest.raises(SpecError, match=r"sample.p0: expected a number, got str '200 kPa'"):
@@ -163,7 +163,7 @@ def test_shearing_at_the_preparation_friction_warns():
 
 
 def test_missing_lab_data_folder_and_unknown_lab_test(tmp_path, root):
-    from lammps_triax.engine.batch import check_lab_references
+    from lammps_triax.workflows.batch import check_lab_references
     from lammps_triax.lab.kfsdb import ENV_VAR, LabDatabase, LabDataMissing
     runs = program_from_dict({"name": "l", "sample": {"n": 300, "mu_prep": 0.3}, "compare_with": "TMD8"}).runs
     with pytest.raises(LabDataMissing, match=f"KFS lab database folder not found: {tmp_path / 'nope'}.*{ENV_VAR}"):
@@ -207,9 +207,9 @@ def test_cli_reports_bad_program(tmp_path, capsys):
 
 def test_unreachable_relative_density_names_the_reachable_range(monkeypatch, tmp_path):
     """sample.target_rd beyond what mu_prep in [0, 0.51] reaches (the calibration of
-    lammps_triax.preparation; e0(μ_prep) stood in by a line, limits fixed, no LAMMPS)."""
-    import lammps_triax.preparation as prep
-    from lammps_triax.specs import RunSpec
+    lammps_triax.workflows.preparation; e0(μ_prep) stood in by a line, limits fixed, no LAMMPS)."""
+    import lammps_triax.workflows.preparation as prep
+    from lammps_triax.model.specs import RunSpec
     monkeypatch.setattr(prep, "e0_at", lambda spec, mu, p, store, say=None: 0.60 + 0.4 * mu)
     monkeypatch.setattr(prep, "limits", lambda spec, settings, cache_dir, say=None: prep.Limits(
         "periodic", 300, 100e3, 0.55, 0.87, 0.0, 0.51))

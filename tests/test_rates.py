@@ -1,15 +1,15 @@
-"""Shear rate from a target inertial number: I = ε̇ d50 √(ρ/p′0) (lammps_triax.rates)."""
+"""Shear rate from a target inertial number: I = ε̇ d50 √(ρ/p′0) (lammps_triax.model.rates)."""
 import dataclasses
 import math
 
 import pytest
 
-from lammps_triax.engine.plan import build_plan
-from lammps_triax.engine.runner import plan_record
-from lammps_triax.program import program_from_dict
-from lammps_triax.rates import VERIFIED_I, VERIFIED_KINDS
-from lammps_triax.specs import Drained, Sample, Undrained
-from lammps_triax.validation import SpecError
+from lammps_triax.lammps.plan import build_plan
+from lammps_triax.runs.runner import plan_record
+from lammps_triax.model.program import program_from_dict
+from lammps_triax.model.rates import VERIFIED_I, VERIFIED_KINDS
+from lammps_triax.model.specs import Drained, Sample, Undrained
+from lammps_triax.model.validation import SpecError
 
 D50 = 0.14e-3 * 70          # the thesis d50 scaled by 70 (m)
 RHO = 2650.0
@@ -59,14 +59,14 @@ def test_inertial_number_out_of_range_is_refused(bad):
 
 
 def test_python_built_stage_resolves_too():
-    from lammps_triax.specs import Compress, Equilibrate, RunSpec
+    from lammps_triax.model.specs import Compress, Equilibrate, RunSpec
     spec = RunSpec(sample=Sample(n=200), stages=(Compress(), Equilibrate(), Undrained(inertial_number=1e-4)))
     assert spec.stages[2].rate == pytest.approx(1e-4 / (D50 * math.sqrt(RHO / 200e3)), rel=1e-12)
 
 
 def test_with_inertial_number_sets_every_shear_stage():
     """`lammps-triax run --inertial-number I`: every shear stage of a program at the same I."""
-    from lammps_triax.program import load_program
+    from lammps_triax.model.program import load_program
     from pathlib import Path
     prog = load_program(Path(__file__).resolve().parents[1] / "programs" / "thesis" / "cyclic.toml")
     spec = prog.runs[0].with_inertial_number(5e-4)
@@ -79,7 +79,7 @@ def test_with_inertial_number_sets_every_shear_stage():
 def test_spec_with_inertial_number_survives_a_dict_round_trip():
     """run.json / spec.json hold spec.to_dict() (the derived rate and I): reading it back must give
     the same spec (resume, collect and the bench read specs this way)."""
-    from lammps_triax.specs import run_spec_from_dict
+    from lammps_triax.model.specs import run_spec_from_dict
     spec = program({"kind": "drained", "inertial_number": 3e-4}, p0=150e3)
     back = run_spec_from_dict(spec.to_dict())
     assert back == spec and back.stages[2].rate == spec.stages[2].rate

@@ -15,12 +15,12 @@ import time
 
 import pytest
 
-from lammps_triax.engine.driver import RunFailed
-from lammps_triax.engine.plan import build_plan
-from lammps_triax.engine.runner import RunFolderError, RunLock, folder_status, run_spec
-from lammps_triax.history import read_history
+from lammps_triax.lammps.driver import RunFailed
+from lammps_triax.lammps.plan import build_plan
+from lammps_triax.runs.runner import RunFolderError, RunLock, folder_status, run_spec
+from lammps_triax.postprocess.history import read_history
 from lammps_triax.io import atomic_output, atomic_write_json
-from lammps_triax.specs import Compress, Drained, Numerics, Output, Sample
+from lammps_triax.model.specs import Compress, Drained, Numerics, Output, Sample
 
 from failure_modes import failure_mode
 from conftest import small_spec
@@ -97,7 +97,7 @@ def test_guards_stop_the_stage_and_name_the_setting(tmp_path, kw, what, key):
 def test_nan_state_stops_the_stage(tmp_path):
     """One particle's velocity set to NaN: the stage stops at the next output with a clear reason."""
     import numpy as np
-    from lammps_triax.engine.driver import LammpsSession
+    from lammps_triax.lammps.driver import LammpsSession
     plan = build_plan(tiny(stages=(Compress(),)))
     s = LammpsSession(plan, tmp_path)
     s.setup()
@@ -216,7 +216,7 @@ def test_second_writer_is_refused_by_the_lock(tmp_path):
 
 
 def test_lock_of_a_killed_process_is_free(tmp_path):
-    code = f"from lammps_triax.engine.runner import RunLock; RunLock({str(tmp_path)!r}).acquire(); print('held', flush=True); import time; time.sleep(60)"
+    code = f"from lammps_triax.runs.runner import RunLock; RunLock({str(tmp_path)!r}).acquire(); print('held', flush=True); import time; time.sleep(60)"
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
     assert proc.stdout.readline().strip() == "held"
     assert RunLock(tmp_path).is_locked() and str(proc.pid) in RunLock(tmp_path).holder()

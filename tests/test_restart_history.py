@@ -9,11 +9,11 @@ contact by contact: p′, q, Z and the normal, tangential (history) and rolling 
 import numpy as np
 import pytest
 
-from lammps_triax._mpi import lammps_module
-from lammps_triax.engine.driver import LammpsSession
-from lammps_triax.engine.plan import build_plan
-from lammps_triax.engine.runner import continue_from_restart
-from lammps_triax.specs import Drained
+from lammps_triax.lammps.mpi import lammps_module
+from lammps_triax.lammps.driver import LammpsSession
+from lammps_triax.lammps.plan import build_plan
+from lammps_triax.runs.runner import continue_from_restart
+from lammps_triax.model.specs import Drained
 
 from conftest import fast_compress, small_spec
 
@@ -107,7 +107,7 @@ def test_run_continued_from_restart_is_bitwise_identical(before_after):
 def test_stage_that_opens_with_a_stress_runs_after_a_restart(tmp_path_factory, before_after):
     """An undrained stage evaluates p′ when it opens; after read_restart the computes must be
     initialised first (continue_from_restart primes them with 'run 0'), else LAMMPS refuses."""
-    from lammps_triax.specs import Undrained
+    from lammps_triax.model.specs import Undrained
     folder = next(p for p in tmp_path_factory.getbasetemp().glob("restart*") if (p / "stage2_drained.restart").exists())
     plan = build_plan(small_spec(n=200, mu_prep=0.3, stages=(fast_compress(), Drained(rate=0.5, eps_a_end=0.01),
                                                              Undrained(rate=0.5, eps_a_end=0.002))))

@@ -14,9 +14,9 @@ import time
 
 import pytest
 
-from lammps_triax.engine.plan import build_plan
-from lammps_triax.engine.runner import folder_status
-from lammps_triax.program import load_program
+from lammps_triax.lammps.plan import build_plan
+from lammps_triax.runs.runner import folder_status
+from lammps_triax.model.program import load_program
 
 from failure_modes import failure_mode
 from conftest import with_fast_compress
@@ -147,8 +147,8 @@ def test_resume_completes_and_equals_uninterrupted_run(runs):
 
 
 def test_redone_stage_restart_holds_the_same_state(runs, tmp_path):
-    from lammps_triax.engine.driver import LammpsSession
-    from lammps_triax.engine.runner import continue_from_restart
+    from lammps_triax.lammps.driver import LammpsSession
+    from lammps_triax.runs.runner import continue_from_restart
     plan = build_plan(load_program(runs["prog"]).runs[0])
     states = []
     for folder in (runs["A"], runs["B"]):

@@ -4,9 +4,9 @@ writes restarts only after a 'run 0'.  These tests pin both the trap and the wor
 import numpy as np
 import pytest
 
-from lammps_triax._mpi import lammps_module
-from lammps_triax.contact import pair_params
-from lammps_triax.engine.plan import atom_id
+from lammps_triax.lammps.mpi import lammps_module
+from lammps_triax.model.contact import pair_params
+from lammps_triax.lammps.plan import atom_id
 
 R, DELTA = 0.005, 1e-5
 
@@ -73,8 +73,8 @@ def test_packing_stays_at_rest_after_compression_and_restart(tmp_path):
     """Conservation check: a compressed packing in a fixed cell keeps its stress (no energy pumped in),
     also after the stage's restart file was written and when it is read back."""
     from conftest import fast_compress, small_spec
-    from lammps_triax.engine.driver import LammpsSession
-    from lammps_triax.engine.plan import build_plan
+    from lammps_triax.lammps.driver import LammpsSession
+    from lammps_triax.lammps.plan import build_plan
     plan = build_plan(small_spec(n=300, mu_prep=0.3, stages=(fast_compress(),)))
     S = LammpsSession(plan, tmp_path)
     S.setup()
@@ -83,7 +83,7 @@ def test_packing_stays_at_rest_after_compression_and_restart(tmp_path):
     S.execute("run 5000")
     assert S.var("p") == pytest.approx(p0, rel=0.01)
     # read back the restart into a fresh instance (pair coefficients re-issued by the setup template)
-    from lammps_triax.engine.render import render_setup
+    from lammps_triax.lammps.render import render_setup
     ctx = dict(S.ctx, restart_file="stage1_compress.restart")
     S.close()
     S2 = LammpsSession(plan, tmp_path, log_name="log2.lammps")

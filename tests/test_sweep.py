@@ -1,12 +1,12 @@
-"""lammps_triax.sweep: a run whose first stage a complete run of the sweep's folder has computed
+"""lammps_triax.workflows.sweep: a run whose first stage a complete run of the sweep's folder has computed
 starts after it, and ends bit for bit where the same run computed alone ends."""
 import dataclasses
 import json
 
 from conftest import fast_compress, small_spec
-from lammps_triax.engine.runner import run_spec
-from lammps_triax.specs import Drained, Equilibrate, Output
-from lammps_triax.sweep import run_folder, run_specs
+from lammps_triax.runs.runner import run_spec
+from lammps_triax.model.specs import Drained, Equilibrate, Output
+from lammps_triax.workflows.sweep import run_folder, run_specs
 
 
 def _spec(name, **material):

@@ -13,8 +13,8 @@ import time
 
 import pytest
 
-from lammps_triax.engine.runner import RunFolderError, folder_status, run_spec
-from lammps_triax.specs import Drained, Equilibrate, Output
+from lammps_triax.runs.runner import RunFolderError, folder_status, run_spec
+from lammps_triax.model.specs import Drained, Equilibrate, Output
 
 from conftest import fast_compress, small_spec, with_fast_compress
 from failure_modes import failure_mode
@@ -118,8 +118,8 @@ def test_foreign_data_are_refused_and_force_keeps_them_until_the_new_run_complet
         run_spec(tiny(), f, progress=False)
     assert (f / "history.csv").read_text() == "mine\n" and not (f / "run.json").exists()
     # a forced run that fails keeps them aside; one that completes replaces them
-    from lammps_triax.specs import Compress
-    from lammps_triax.engine.driver import RunFailed
+    from lammps_triax.model.specs import Compress
+    from lammps_triax.lammps.driver import RunFailed
     with pytest.raises(RunFailed):
         run_spec(small_spec("t", n=150, stages=(Compress(max_steps=200),)), f, force=True, progress=False)
     assert (f / REPLACED / "history.csv").read_text() == "mine\n"
@@ -254,7 +254,7 @@ def test_export_over_results_is_refused(tmp_path, capsys):
               "eps_a = 0.01, the plan's eps_a_end is 0.02) ...'; `collect` exits 1")
 def test_collect_checks_the_data_against_the_spec(tmp_path, capsys):
     from lammps_triax.cli import main
-    from lammps_triax.engine.export import export_program
+    from lammps_triax.runs.export import export_program
     prog = tmp_path / "kf.toml"
     prog.write_text(PROGRAM.replace("eps_a_end = 0.01", "eps_a_end = 0.02"))
     export_program(prog, tmp_path / "d")
@@ -275,7 +275,7 @@ def test_collect_checks_the_data_against_the_spec(tmp_path, capsys):
 def _states(strain, reversals=()):
     """Synthetic cyclic stage: rows at steps 0, 10, ... with these axial strains (q, p′ rising, as
     a dense sample's), and the reversal states at the given row indices."""
-    from lammps_triax.cyclic import MEASURES, stage_states
+    from lammps_triax.postprocess.cyclic import MEASURES, stage_states
     import pandas as pd
     n = len(strain)
     rows = pd.DataFrame({"step": range(0, 10 * n, 10), "q_kPa": [100.0 * i for i in range(n)],
@@ -285,7 +285,7 @@ def _states(strain, reversals=()):
 
 
 def test_double_amplitude_counts_only_between_reversals():
-    from lammps_triax.cyclic import NOT_REACHED, criteria_met, n_liq
+    from lammps_triax.postprocess.cyclic import NOT_REACHED, criteria_met, n_liq
     one_leg, m = _states([0.01 * i for i in range(9)])                   # 8 % in one leg, no reversal
     assert n_liq(one_leg, criteria_met(one_leg, 200.0, 0.95, 0.05, m))["eps_da"] == NOT_REACHED
     # reversal at +3 %, then down to −3 %: a double amplitude of 6 % in leg 2 (cycle 1)
@@ -298,8 +298,8 @@ def test_double_amplitude_counts_only_between_reversals():
               "the run fails: 'a cyclic loading leg used its whole reversal budget (leg_max_strain) ...', "
               "never 'liquefied' by eps_da after one monotonic leg")
 def test_unreachable_amplitude_is_a_failed_leg_not_liquefaction(tmp_path):
-    from lammps_triax.engine.driver import RunFailed
-    from lammps_triax.specs import Cyclic
+    from lammps_triax.lammps.driver import RunFailed
+    from lammps_triax.model.specs import Cyclic
     spec = small_spec("dense", n=150, mu_prep=0.0, output=Output(history_every=500),
                       stages=(fast_compress(), Equilibrate(),
                               Cyclic(q_amp=5e6, rate=2.0, leg_max_strain=0.06, eps_da_liq=0.05, halt_every=10)))

@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 
 from conftest import fast_compress, small_spec
-from lammps_triax.engine.plan import build_plan
-from lammps_triax.engine.runner import run_spec
-from lammps_triax.history import read_history
-from lammps_triax.invariants import excess_pore_pressure
-from lammps_triax.specs import Equilibrate, Numerics, Undrained
-from lammps_triax.validation import SpecError
+from lammps_triax.lammps.plan import build_plan
+from lammps_triax.runs.runner import run_spec
+from lammps_triax.postprocess.history import read_history
+from lammps_triax.model.invariants import excess_pore_pressure
+from lammps_triax.model.specs import Equilibrate, Numerics, Undrained
+from lammps_triax.model.validation import SpecError
 
 RATE = 0.5
 #: name: (mu_prep, lateral, remap, eps_a_end)
@@ -67,8 +67,8 @@ def test_pore_pressure_at_constant_cell_pressure(runs):
 
 def test_inertial_number_is_logged(runs):
     """I = ε̇ d50 √(ρ/p′) on every row, with the stage's rate and the current p′."""
-    from lammps_triax.engine.plan import inertial_number
-    from lammps_triax.specs import Grading, Material
+    from lammps_triax.lammps.plan import inertial_number
+    from lammps_triax.model.specs import Grading, Material
     d50, rho = Grading().d50_dem, Material().density
     for name, u in runs.items():
         ok = u.p_kPa > 1
@@ -114,7 +114,7 @@ def test_equal_stress_needs_remap_x():
 def test_remap_v_gets_the_affine_velocity_field(runs, tmp_path):
     """remap v: the box rates come from variables (not 'volume', whose rate this LAMMPS stores
     as a strain rate) and the particles get the cell's affine velocity field."""
-    from lammps_triax.engine.render import render_stage_begin, render_stage_end
+    from lammps_triax.lammps.render import render_stage_begin, render_stage_end
     for remap, n_ramps in (("x", 0), ("v", 3)):
         plan = build_plan(small_spec("r", numerics=Numerics(remap=remap),
                                      stages=(fast_compress(), Undrained(rate=RATE))))

@@ -6,9 +6,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lammps_triax.history import read_history
-from lammps_triax.specs import Cyclic, DSS, Drained, Equilibrate, Sample, Undrained, Walls
-from lammps_triax.validation import SpecError
+from lammps_triax.postprocess.history import read_history
+from lammps_triax.model.specs import Cyclic, DSS, Drained, Equilibrate, Sample, Undrained, Walls
+from lammps_triax.model.validation import SpecError
 
 from conftest import fast_compress, small_spec
 
@@ -22,7 +22,7 @@ def walls_sample(mu_prep=0.3, **kw):
 @pytest.fixture(scope="module")
 def wall_runs(tmp_path_factory):
     """Drained, undrained and cyclic runs between walls (one compression each, 200 spheres)."""
-    from lammps_triax.engine.runner import run_spec
+    from lammps_triax.runs.runner import run_spec
     base = tmp_path_factory.mktemp("walls")
     specs = {
         "drained": small_spec("wd", sample=walls_sample(mu_prep=0.2),
@@ -120,8 +120,8 @@ def test_periodic_inner_measures_equal_the_whole_cell(quick_runs):
 @pytest.fixture(scope="module")
 def compressed_session(tmp_path_factory):
     """A live LAMMPS session after a wall compression, and its plan."""
-    from lammps_triax.engine.driver import LammpsSession
-    from lammps_triax.engine.plan import build_plan
+    from lammps_triax.lammps.driver import LammpsSession
+    from lammps_triax.lammps.plan import build_plan
     folder = tmp_path_factory.mktemp("wall_session")
     spec = small_spec("ws", sample=walls_sample(mu_prep=0.2), stages=(fast_compress(),))
     plan = build_plan(spec)
@@ -161,8 +161,8 @@ def test_wall_stress_from_the_contact_law_by_hand(compressed_session):
 
 
 def test_inner_void_ratio_against_the_exact_volume(compressed_session):
-    """LAMMPS's e_inner (slab product) against lammps_triax.subvolume's exact sphere–box volume."""
-    from lammps_triax.subvolume import inner_box, void_ratio_in_box
+    """LAMMPS's e_inner (slab product) against lammps_triax.postprocess.subvolume's exact sphere–box volume."""
+    from lammps_triax.postprocess.subvolume import inner_box, void_ratio_in_box
     s, plan, _ = compressed_session
     x, r, t, lo, hi = _atoms(s)
     ilo, ihi = inner_box(lo, hi, plan.walls.inner_cutoff)
@@ -178,8 +178,8 @@ def test_inner_void_ratio_against_the_exact_volume(compressed_session):
 
 def test_restart_puts_the_walls_back(compressed_session):
     """A restart written by save_stage holds the walls' box; a session reading it finds the same state."""
-    from lammps_triax.engine.driver import LammpsSession
-    from lammps_triax.engine.render import render_save_stage, render_setup
+    from lammps_triax.lammps.driver import LammpsSession
+    from lammps_triax.lammps.render import render_save_stage, render_setup
     s, plan, folder = compressed_session
     s.execute(render_save_stage(plan.stages[0], s.ctx))
     before = {k: s.var(k) for k in ("sxx", "syy", "szz", "V", "e", "Z", "wxlo", "wzhi")}
@@ -192,8 +192,8 @@ def test_restart_puts_the_walls_back(compressed_session):
             assert again.var(k) == pytest.approx(v, rel=1e-9, abs=1e-12), k
     finally:
         again.close()
-    # the exact inner void ratio of that restart (lammps_triax.subvolume, analysis side)
-    from lammps_triax.subvolume import inner_void_ratio_of_restart
+    # the exact inner void ratio of that restart (lammps_triax.postprocess.subvolume, analysis side)
+    from lammps_triax.postprocess.subvolume import inner_void_ratio_of_restart
     ex = inner_void_ratio_of_restart(folder / "stage1_compress.restart", plan.walls.inner_cutoff,
                                      plan.walls.restart_margin)
     assert ex["walls_lo"][0] == pytest.approx(before["wxlo"], rel=1e-12)
@@ -204,7 +204,7 @@ def test_restart_puts_the_walls_back(compressed_session):
 
 def test_walls_refuse_simple_shear_and_settings_out_of_range():
     spec = small_spec("x", sample=walls_sample(), stages=(fast_compress(), DSS()))
-    from lammps_triax.engine.plan import build_plan
+    from lammps_triax.lammps.plan import build_plan
     with pytest.raises(SpecError, match="periodic"):
         build_plan(spec)
     with pytest.raises(SpecError, match="friction"):
@@ -214,8 +214,8 @@ def test_walls_refuse_simple_shear_and_settings_out_of_range():
 
 
 def test_wall_plan_logs_gain_and_speed_cap():
-    from lammps_triax.contact import wall_normal_stiffness
-    from lammps_triax.engine.plan import build_plan
+    from lammps_triax.model.contact import wall_normal_stiffness
+    from lammps_triax.lammps.plan import build_plan
     spec = small_spec("g", sample=walls_sample(gain=30.0, max_velocity=0.02),
                       stages=(fast_compress(), Drained(rate=0.5, eps_a_end=0.01)))
     plan = build_plan(spec)
@@ -224,6 +224,6 @@ def test_wall_plan_logs_gain_and_speed_cap():
     r = plan.classes.radii
     assert plan.walls.params[0].kn == pytest.approx(spec.material.Ec * r[0])   # Ew = Ec: kn = Ec r
     assert wall_normal_stiffness(1.0, 1e30, 2.0) == pytest.approx(4.0)           # rigid wall: 2 Ec r
-    from lammps_triax.engine.render import render_stage_begin
+    from lammps_triax.lammps.render import render_stage_begin
     text = render_stage_begin(plan.stages[1], plan.context())
     assert "30*(" in text and "0.02" in text   # the gain and the cap are in the input

@@ -51,7 +51,7 @@ def venv_python(tmp_path_factory) -> Path:
 
 
 def test_wheel_carries_templates_and_imports_from_the_venv(venv_python, tmp_path):
-    res = _run([venv_python, "-c", "import lammps_triax, lammps_triax.engine.render as r; "
+    res = _run([venv_python, "-c", "import lammps_triax, lammps_triax.lammps.render as r; "
                 "print(lammps_triax.__file__); print(r.templates_dir())"], cwd=tmp_path, env=_env())
     module, templates = res.stdout.split()
     venv = venv_python.parents[1]

@@ -26,9 +26,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from lammps_triax._mpi import lammps_module
-from lammps_triax.contact import all_pairs
-from lammps_triax.engine.render import environment
+from lammps_triax.lammps.mpi import lammps_module
+from lammps_triax.model.contact import all_pairs
+from lammps_triax.lammps.render import environment
 from lammps_triax.yade import compare, harness, mapping
 from conftest import fast_compress
 
@@ -286,7 +286,7 @@ def test_export_signs_two_spheres(tmp_path):
 
 
 def _packing_spec(boundary: str):
-    from lammps_triax.specs import Drained, Equilibrate, Output, RunSpec, Sample, Undrained
+    from lammps_triax.model.specs import Drained, Equilibrate, Output, RunSpec, Sample, Undrained
     return RunSpec(name=f"yc_{boundary}", sample=Sample(n=250, mu_prep=0.3, seed=1, boundary=boundary),
                    stages=(fast_compress(), Equilibrate(), Drained(rate=0.5, eps_a_end=0.01),
                            Undrained(rate=0.5, eps_a_end=0.01)), output=Output(history_every=500))
@@ -345,8 +345,8 @@ def test_callback_and_variables_give_the_same_bits(packing_check, tmp_path, monk
     """The driver's fix external callback (numpy) and the deck's atom-style variables compute the
     affine kinematics forces with the same operations: identical histories."""
     import dataclasses
-    from lammps_triax.engine import plan as plan_mod
-    from lammps_triax.specs import Drained
+    from lammps_triax.lammps import plan as plan_mod
+    from lammps_triax.model.specs import Drained
     r = packing_check[0]
     restart = Path(r.lammps["affine"]).parent.parent / "prep" / "stage2_equilibrate.restart"
     spec = _packing_spec("periodic")

@@ -91,7 +91,7 @@ def test_wall_params():
 # ----------------------------------------------------------------------------- pure job helpers
 
 def test_d50_by_mass_matches_psd():
-    from lammps_triax.psd import size_classes
+    from lammps_triax.model.psd import size_classes
     sc = size_classes(1000, d50=2e-3, cu=1.5, n_classes=5)
     radii = list(0.5 * sc.per_particle_diameters())
     assert yade_triax.d50_by_mass(radii) == pytest.approx(sc.d50_by_mass(), rel=1e-12)

@@ -14,7 +14,7 @@ from typing import Sequence
 
 import numpy as np
 
-from ..validation import SpecError
+from lammps_triax.model.validation import SpecError
 
 
 def _unknown(what: str, bad: Sequence[str], known: Sequence[str]) -> SpecError:
@@ -43,7 +43,7 @@ def check_seeds(options) -> None:
 
 
 def check_mechanisms(names) -> None:
-    from .mechanisms import MECHANISMS, get
+    from lammps_triax.discrepancy.mechanisms import MECHANISMS, get
     if names is None:
         return
     if not names:
@@ -66,7 +66,7 @@ def check_mu_grid(grid) -> None:
 def check_tests(tests, options) -> None:
     """The selected measured tests: triaxial compression, the density the matching needs, and the
     calibration subset among them with at least one test left out for the held-out gain."""
-    from .pipeline import target_rd
+    from lammps_triax.discrepancy.pipeline import target_rd
     if not tests:
         raise SpecError("no measured test to diagnose (the folder holds no triaxial compression test)")
     for t in tests:
@@ -93,8 +93,8 @@ def check_tests(tests, options) -> None:
 
 def load_tests(measured, ids):
     """The measured tests of a folder (tidy tests.csv or .dat files), with one-line errors."""
-    from ..lab.kfsdb import LabDatabase, LabDataError, LabDataMissing
-    from .pipeline import load_measured
+    from lammps_triax.lab.kfsdb import LabDatabase, LabDataError, LabDataMissing
+    from lammps_triax.discrepancy.pipeline import load_measured
     path = Path(measured)
     if not path.exists():
         raise SpecError(f"measured data folder not found: {path}")
@@ -123,7 +123,7 @@ def load_tests(measured, ids):
 
 def validate_options(measured, baseline, out, options) -> list:
     """Every input of a diagnosis (module docstring); returns the measured tests (LabTest objects)."""
-    from ..program import load_program
+    from lammps_triax.model.program import load_program
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise SpecError(f"--out {out} is a file; give a folder for diagnosis.json, report.md and the runs")

@@ -2,7 +2,7 @@
 
 Each :class:`Mechanism` has a name, a short physical meaning and one or more
 :class:`Parameter` s with their baseline value, range and sweep step; it maps parameter
-values onto a :class:`~lammps_triax.specs.RunSpec` (``dataclasses.replace`` on the
+values onto a :class:`~lammps_triax.model.specs.RunSpec` (``dataclasses.replace`` on the
 material).  Parameters live in *fit coordinates* u: the value itself, or its natural log
 for scale parameters (``log=True``), so that a signature column is "features per unit u"
 and the optimiser works on a well-scaled axis.
@@ -22,9 +22,9 @@ The ranking (:mod:`.ranking`) compares mechanisms through the signature of their
 (first) parameter only, so that every candidate has one degree of freedom and none wins by
 parameter count; the calibration may fit more (``Mechanism.fit``).
 
-New physics needs the extensions of :class:`~lammps_triax.specs.Material` (``normal_model``,
+New physics needs the extensions of :class:`~lammps_triax.model.specs.Material` (``normal_model``,
 ``hertz_p_ref``, ``surface_energy``, ``contact_damping``); their LAMMPS mapping and equations
-are in :mod:`lammps_triax.contact`.
+are in :mod:`lammps_triax.model.contact`.
 """
 from __future__ import annotations
 
@@ -34,7 +34,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Optional
 
-from ..specs import Material, RunSpec
+from lammps_triax.model.specs import Material, RunSpec
 
 
 @dataclass(frozen=True)

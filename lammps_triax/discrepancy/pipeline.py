@@ -52,11 +52,11 @@ from typing import Literal, Optional
 import numpy as np
 import pandas as pd
 
-from ..specs import Compress, Drained, Equilibrate, RunSpec, Undrained
-from .features import (curve_errors, curve_from_history, drained_features, friction_density_trend,
+from lammps_triax.model.specs import Compress, Drained, Equilibrate, RunSpec, Undrained
+from lammps_triax.discrepancy.features import (curve_errors, curve_from_history, drained_features, friction_density_trend,
                        secant_modulus_MPa, stiffness_exponent, undrained_features)
-from .mechanisms import MECHANISMS, Context, get, library_table, runnable
-from .ranking import RankingResult, rank_mechanisms
+from lammps_triax.discrepancy.mechanisms import MECHANISMS, Context, get, library_table, runnable
+from lammps_triax.discrepancy.ranking import RankingResult, rank_mechanisms
 
 Matching = Literal["relative_density", "void_ratio"]
 #: axial strains at which q (and eps_v or p′) become features, where the curves reach them
@@ -88,13 +88,13 @@ class Options:
     mu_resolution: float = 0.005               # matched μ_prep is rounded to this
     density_step: float = 0.05                 # μ_prep step of the density signature (the matching nuisance)
     limit_p_kPa: Optional[float] = 100.0       # pressure of the DEM limit void ratios (the study's); None: each p′0
-    density: Literal["lookup", "per_specimen"] = "lookup"   # per_specimen: lammps_triax.preparation per seed
+    density: Literal["lookup", "per_specimen"] = "lookup"   # per_specimen: lammps_triax.workflows.preparation per seed
     mechanisms: Optional[list[str]] = None     # candidates (default: every runnable one)
     p_ref: Optional[float] = None              # Pa, Hertz switch-on pressure (default: geometric mean of the p′0)
     alpha: float = 0.05
     maxiter: int = 10                          # optimiser evaluations
     jobs: int = 2
-    scheduler: Optional[str] = None            # a Dask scheduler or cluster spec (lammps_triax.engine.executor)
+    scheduler: Optional[str] = None            # a Dask scheduler or cluster spec (lammps_triax.workflows.executor)
     lab_noise_rel: float = 0.01                # measurement noise of lab features (relative, stresses and moduli)
     lab_noise_abs: float = 1e-4                # ... and absolute, strains
     measured_scatter: float = 1.0              # specimen scatter of the measured data / that of one DEM seed
@@ -121,7 +121,7 @@ def load_measured(path, ids: Optional[Sequence[str]] = None) -> list:
     """Measured tests from a tidy KFS-layout folder (``tests.csv``) or a folder of ``.dat`` files.
 
     Without ``ids``: every triaxial compression test (TMD, TMU) of the folder."""
-    from ..lab.kfsdb import LabDatabase, LabDataMissing, read_dat
+    from lammps_triax.lab.kfsdb import LabDatabase, LabDataMissing, read_dat
     path = Path(path)
     if (path / "tests.csv").is_file():
         db = LabDatabase(path)
@@ -323,7 +323,7 @@ class DensityLookup:
 
 def prepared_void_ratio(history: pd.DataFrame) -> float:
     """e0 of a specimen: the void ratio at the end of its compress stage, i.e. as prepared (the
-    shearing friction is switched on afterwards), as in :mod:`lammps_triax.preparation`."""
+    shearing friction is switched on afterwards), as in :mod:`lammps_triax.workflows.preparation`."""
     comp = history[history["stage"] == "compress"]
     return float(comp["e"].iloc[-1]) if len(comp) else float("nan")
 
@@ -340,7 +340,7 @@ def density_lookups(base: RunSpec, p0s_kPa: Sequence[float], mu_grid: Sequence[f
                     out, jobs: int = 2, limit_p_kPa: Optional[float] = 100.0) -> dict[float, DensityLookup]:
     """:class:`DensityLookup` of the model of ``base`` at every p′0, with the limit void ratios at
     ``limit_p_kPa`` (μ_prep = first and last of ``mu_grid``; None: at each p′0).  Runs reused from ``out``."""
-    from ..sweep import run_specs
+    from lammps_triax.workflows.sweep import run_specs
     keys = [(p, mu, s) for p in p0s_kPa for mu in mu_grid for s in seeds]
     if limit_p_kPa is not None and limit_p_kPa not in p0s_kPa:
         keys += [(limit_p_kPa, mu, s) for mu in (mu_grid[0], mu_grid[-1]) for s in seeds]
@@ -439,7 +439,7 @@ class Study:
 
     The steps are methods (:meth:`prepare`, :meth:`compare`, :meth:`discrepancies`,
     :meth:`signatures`, :meth:`name_cause`, :meth:`calibrate`, :meth:`held_out`); :func:`diagnose`
-    calls them in order.  All runs go through :func:`lammps_triax.sweep.run_specs` into
+    calls them in order.  All runs go through :func:`lammps_triax.workflows.sweep.run_specs` into
     ``out/runs`` and are reused when asked again."""
 
     def __init__(self, tests: Sequence, base: RunSpec, out, options: Options = Options(), log=print):
@@ -503,7 +503,7 @@ class Study:
 
     def simulate(self, jobs: Sequence[tuple[str, PlannedTest, int, RunSpec]]) -> dict:
         """Run (tag, test, seed, spec) jobs; store and return the shear curves by (tag, id, seed)."""
-        from ..sweep import run_specs
+        from lammps_triax.workflows.sweep import run_specs
         res = run_specs([j[3] for j in jobs], self.runs, jobs=self.options.jobs)
         got = {}
         for (tag, t, seed, _), r in zip(jobs, res):
@@ -545,14 +545,14 @@ class Study:
         self._timed("prepare", t0)
 
     def _per_specimen(self) -> None:
-        """μ_prep of every (test, seed) from :func:`lammps_triax.preparation.resolve_targets`: each
+        """μ_prep of every (test, seed) from :func:`lammps_triax.workflows.preparation.resolve_targets`: each
         specimen's own cloud, limits at ``limit_p_kPa``, a secant search to ±0.02 in RD (serial, cached)."""
-        from ..preparation import LimitSettings, resolve_targets
+        from lammps_triax.workflows.preparation import LimitSettings, resolve_targets
         o = self.options
         seeds = sorted(set(o.seeds) | set(o.signature_seeds) | set(o.calibration_seeds))
         settings = LimitSettings(p=1e3 * (o.limit_p_kPa or 100.0), curve=(1e3 * (o.limit_p_kPa or 100.0),),
                                  mu_loose=o.mu_grid[-1])
-        from ..engine.executor import Job, using
+        from lammps_triax.workflows.executor import Job, using
         jobs = []
         for t in self.tests:
             for seed in seeds:
@@ -1073,7 +1073,7 @@ def baseline_spec(program) -> tuple[RunSpec, Optional[list[int]]]:
     """The base run of a program (its first run) and the program's seeds, if it lists any."""
     if isinstance(program, RunSpec):
         return program, None
-    from ..program import load_program
+    from lammps_triax.model.program import load_program
     prog = load_program(program)
     seeds = prog.raw.get("seeds")
     return prog.runs[0], (list(seeds) if seeds else None)
@@ -1084,7 +1084,7 @@ def run_study(measured, baseline, out, options: Options = Options(), ranker=None
     OUT/report.md and the figures, and returns the :class:`Study` (its ``result`` is the
     diagnosis dict).  ``measured``: a folder or a list of LabTest objects; ``baseline``: a
     program path or a RunSpec; ``ranker`` replaces :func:`~.ranking.rank_mechanisms`."""
-    from ..engine.executor import using
+    from lammps_triax.workflows.executor import using
     with using(options.jobs, options.scheduler, say=log):   # one cluster for every sweep of the study
         return _run_study(measured, baseline, out, options, ranker, log)
 
@@ -1094,7 +1094,7 @@ def _run_study(measured, baseline, out, options: Options, ranker, log) -> Study:
     base, prog_seeds = baseline_spec(baseline)
     if prog_seeds and options.seeds == Options().seeds:
         options = dataclasses.replace(options, seeds=tuple(prog_seeds))
-    from .checks import validate_options
+    from lammps_triax.discrepancy.checks import validate_options
     tests = validate_options(measured, baseline, out, options)     # every input, before any simulation
     study = Study(tests, base, out, options, log=log)
     log(f"diagnose: {len(study.tests)} tests, seeds {list(study.options.seeds)}, matching {study.options.matching}")
@@ -1315,12 +1315,12 @@ def add_cli(sub) -> None:
     d.add_argument("--maxiter", type=int, default=10, help="optimiser evaluations")
     d.add_argument("--p-ref", type=float, default=None, help="kPa, Hertz switch-on pressure (default: geometric mean p′0)")
     d.add_argument("--jobs", type=int, default=2, help="simulations in parallel (local Dask worker processes)")
-    from ..engine.executor import add_scheduler_option
+    from lammps_triax.workflows.executor import add_scheduler_option
     add_scheduler_option(d)
     d.add_argument("--signature-seeds", nargs="*", type=int, help="seeds of the signature sweeps (default: first two)")
     d.add_argument("--calibration-seeds", nargs="*", type=int, help="seeds of the calibration (default: first two)")
     d.add_argument("--density", choices=["lookup", "per_specimen"], default="lookup",
-                   help="lookup: e0(mu_prep) per p'0, seed mean; per_specimen: lammps_triax.preparation per seed")
+                   help="lookup: e0(mu_prep) per p'0, seed mean; per_specimen: lammps_triax.workflows.preparation per seed")
     d.add_argument("--mu-grid", nargs="*", type=float, default=list(Options().mu_grid),
                    help="preparation frictions of the density lookup (first and last: the limit void ratios)")
     d.add_argument("--mu-resolution", type=float, default=Options().mu_resolution)

@@ -123,15 +123,15 @@ def generate(model, defs, out, rate: float, rng: np.random.Generator, noise: Noi
     specimen's; several DEM specimens stand in for it.  Its relative density is taken against
     the model's *own* limit void ratios (as a lab reports RD against its sand's limits):
     compressions at μ_prep = ``limit_mus`` at ``limit_p_kPa``.  Runs go to ``runs_dir`` (default OUT/runs)."""
-    from ..engine.executor import using
+    from lammps_triax.workflows.executor import using
     with using(jobs):   # one cluster for the limits and the tests
         return _generate(model, defs, out, rate, rng, noise, limit_mus, limit_seeds, jobs, runs_dir, limit_p_kPa)
 
 
 def _generate(model, defs, out, rate, rng, noise, limit_mus, limit_seeds, jobs, runs_dir, limit_p_kPa):
-    from .features import curve_from_history
-    from .pipeline import PlannedTest, density_lookups, mean_curve, prepared_void_ratio, spec_for_test
-    from ..sweep import run_specs
+    from lammps_triax.discrepancy.features import curve_from_history
+    from lammps_triax.discrepancy.pipeline import PlannedTest, density_lookups, mean_curve, prepared_void_ratio, spec_for_test
+    from lammps_triax.workflows.sweep import run_specs
     out = Path(out)
     runs = Path(runs_dir) if runs_dir else out / "runs"
     limits = density_lookups(model, [limit_p_kPa], limit_mus, limit_seeds, runs / "matching", jobs, limit_p_kPa)

@@ -8,16 +8,16 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from ..io import atomic_write_text
-from .runs import ReportError, RunSet
+from lammps_triax.io import atomic_write_text
+from lammps_triax.report.runs import ReportError, RunSet
 
 
 def make_report(paths, out, lab_dir=None, say=print) -> dict:
     """The study's figures (``fig4_*.png``), figures by program and kind (``by_program/``) and claims.md
     for the runs in ``paths``; returns
     {"kind": [paths], "study": {number: (path, missing)}, "claims": path}."""
-    from . import claims as C
-    from .figures import LabCurves, kind_figures, study_figures
+    from lammps_triax.report import claims as C
+    from lammps_triax.report.figures import LabCurves, kind_figures, study_figures
     runs = RunSet.read(paths)
     for r in runs.incomplete():
         say(f"lammps-triax: warning: {r.key} is {r.status}"

@@ -10,7 +10,7 @@ Two sets:
 DEM curves are solid, the lab test of the run's ``compare_with`` is dashed in the same colour;
 labels name the test id and RD (DEM: against the DEM limits, lab: ID0 against e_min/e_max of
 DIN 18126).  A run that is not complete is drawn dotted and its label says its status and reason.
-N is the continuous cycle count of :func:`lammps_triax.plots.cycle_number`.
+N is the continuous cycle count of :func:`lammps_triax.report.plots.cycle_number`.
 """
 from __future__ import annotations
 
@@ -23,8 +23,8 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
-from ..plots import EPS_A, P, _scale, cyclic_states
-from .runs import RunResult, RunSet
+from lammps_triax.report.plots import EPS_A, P, _scale, cyclic_states
+from lammps_triax.report.runs import RunResult, RunSet
 
 Q = "deviator stress q [kPa]"
 EPS_V = "volumetric strain ε_v [%] (contraction +)"
@@ -59,7 +59,7 @@ class LabCurves:
     """KFS lab curves by test id, loaded once; None for an id the database does not hold."""
 
     def __init__(self, lab_dir=None):
-        from ..lab.kfsdb import LabDatabase, LabDataMissing
+        from lammps_triax.lab.kfsdb import LabDatabase, LabDataMissing
         try:
             self.db = LabDatabase(lab_dir)
         except LabDataMissing:

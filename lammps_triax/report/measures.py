@@ -20,7 +20,7 @@ from typing import Optional
 import numpy as np
 import pandas as pd
 
-from ..yade.compare import _at
+from lammps_triax.yade.compare import _at
 
 #: |d ε_v/d ε_a| below which a drained sample is at critical state (volume no longer changing)
 CS_RATE = 0.05

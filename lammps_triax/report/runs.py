@@ -5,7 +5,7 @@ A run folder is one ``OUT/<program>/<run>/`` of ``lammps-triax run`` (``run.json
 folder, a whole ``OUT``) and refuses, with one line, a folder that holds no run.
 
 Relative density of a DEM sample, RD = (e_max − e0)/(e_max − e_min) against the DEM's own limit
-void ratios (:mod:`lammps_triax.preparation`), comes from, in this order: the calibration note a
+void ratios (:mod:`lammps_triax.workflows.preparation`), comes from, in this order: the calibration note a
 ``target_rd`` run carries in run.json (``preparation: ... RD 0.551 (DEM limits ...)``), a
 ``limits.json`` ({boundary: {"e_min", "e_max"}}) in the folder or up to two levels above it, or
 the compressions cached in ``OUT/_preparation`` (read only, never computed here).
@@ -21,9 +21,9 @@ from typing import Optional
 import numpy as np
 import pandas as pd
 
-from ..analysis.run import history_with_stage_index
-from ..lab.kfsdb import relative_density
-from ..validation import SpecError
+from lammps_triax.postprocess.run import history_with_stage_index
+from lammps_triax.lab.kfsdb import relative_density
+from lammps_triax.model.validation import SpecError
 
 SHEAR_KINDS = ("drained", "undrained", "cyclic")
 LIMITS_FILE = "limits.json"
@@ -142,8 +142,8 @@ def _limits_near(folder: Path, boundary: str) -> Optional[dict]:
 
 def cached_limits(record: dict, cache_dir: Path) -> Optional[dict]:
     """e_min, e_max of a run's cloud from the compressions cached in ``cache_dir`` (no new run)."""
-    from ..preparation import LimitSettings, Store
-    from ..specs import run_spec_from_dict
+    from lammps_triax.workflows.preparation import LimitSettings, Store
+    from lammps_triax.model.specs import run_spec_from_dict
     if not cache_dir.is_dir():
         return None
     try:
@@ -222,7 +222,7 @@ class RunSet:
 
 def write_limits_json(limits_csv, path) -> Path:
     """``limits.json`` ({boundary: {e_min, e_max, p_kPa}}) from the ``limits.csv`` of ``lammps-triax limits``."""
-    from ..io import atomic_write_json
+    from lammps_triax.io import atomic_write_json
     t = pd.read_csv(limits_csv)
     t = t[t["limit"].isin(("e_min", "e_max"))]       # the first row of each μ_prep series
     out = {}

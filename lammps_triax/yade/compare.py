@@ -58,7 +58,7 @@ def read(path, initial: Optional[dict] = None) -> pd.DataFrame:
 def _at(h: pd.DataFrame, col: str, eps: float) -> float:
     """Value at eps_a = eps; NaN beyond the last row, except within history.END_SLACK of it (a stage
     that ends at its target strain stops on the step that reaches it within the stage-end tolerance)."""
-    from ..history import END_SLACK
+    from lammps_triax.postprocess.history import END_SLACK
     if len(h) == 0 or h.eps_a.iloc[-1] < eps - END_SLACK:
         return math.nan
     return float(np.interp(min(eps, float(h.eps_a.iloc[-1])), h.eps_a.to_numpy(), h[col].to_numpy()))

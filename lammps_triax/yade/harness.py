@@ -38,10 +38,10 @@ from typing import Optional
 
 import numpy as np
 
-from .._mpi import lammps_module
-from ..io import atomic_write_json, atomic_write_text
-from ..specs import Output, RunSpec
-from . import mapping
+from lammps_triax.lammps.mpi import lammps_module
+from lammps_triax.io import atomic_write_json, atomic_write_text
+from lammps_triax.model.specs import Output, RunSpec
+from lammps_triax.yade import mapping
 
 SCRIPT = Path(__file__).with_name("yade_triax.py")
 SHEAR_KINDS = ("drained", "undrained")
@@ -184,8 +184,8 @@ def prepare(spec: RunSpec, folder: Path, progress: bool = False, cache_dir: Opti
     """LAMMPS preparation of the run (resumable); returns the restart after its last stage.  A first
     stage the preparation cache ``cache_dir`` holds (a density calibration's compression) is not
     computed again (``runner.run_spec(first_stage_from)``: the same stage, byte for byte)."""
-    from ..engine.runner import run_spec
-    from ..preparation import first_stage_folder
+    from lammps_triax.runs.runner import run_spec
+    from lammps_triax.workflows.preparation import first_stage_folder
     prep = spec.replace(stages=preparation_stages(spec),
                         output=dataclasses.replace(spec.output, restart_each_stage=True))
     first = first_stage_folder(prep, cache_dir) if cache_dir is not None and Path(cache_dir).is_dir() else None
@@ -195,9 +195,9 @@ def prepare(spec: RunSpec, folder: Path, progress: bool = False, cache_dir: Opti
 
 
 def _session(spec: RunSpec, folder: Path, restart: Path, n_prep: int, note: str):
-    from ..engine.driver import LammpsSession
-    from ..engine.plan import build_plan
-    from ..engine.runner import continue_from_restart
+    from lammps_triax.lammps.driver import LammpsSession
+    from lammps_triax.lammps.plan import build_plan
+    from lammps_triax.runs.runner import continue_from_restart
     plan = build_plan(spec)
     folder.mkdir(parents=True, exist_ok=True)
     session = LammpsSession(plan, folder)
@@ -220,7 +220,7 @@ def run_lammps_shear(spec: RunSpec, stage, restart: Path, folder: Path, remap: O
                      every: Optional[int] = None) -> Path:
     """One shear stage in LAMMPS from the prepared state; returns its history.csv (a complete one
     for the same spec and restart is reused)."""
-    from ..engine.plan import HISTORY_COLUMNS
+    from lammps_triax.lammps.plan import HISTORY_COLUMNS
     n_prep = len(preparation_stages(spec))
     sspec = shear_spec(spec, stage, remap, every)
     key = {"spec": sspec.to_dict(), "restart": str(Path(restart).resolve())}
@@ -256,8 +256,8 @@ def boundary_job(state: PackingState, spec: RunSpec) -> dict:
 
 def yade_job(state: PackingState, spec: RunSpec, stage, every: int, name: str = "yade") -> dict:
     """The YADE job for one shear stage from an exported state (files spheres.csv, contacts.csv)."""
-    from ..engine.plan import build_plan
-    from ..engine.render import _g
+    from lammps_triax.lammps.plan import build_plan
+    from lammps_triax.lammps.render import _g
     plan = build_plan(spec)
     job = {"name": name, "spheres_csv": "spheres.csv", "contacts_csv": "contacts.csv",
            "material": material_dict(spec), "damping": spec.material.damping,
@@ -318,7 +318,7 @@ def check_run(spec: RunSpec, out: Path, remaps: tuple = (), yade: bool = True, p
     initial = {"p_kPa": (sxx + syy + szz) / 3e3, "q_kPa": (szz - 0.5 * (sxx + syy)) / 1e3, "Z": state.coordination}
     atomic_write_json(out / "export" / "state.json", {**initial, "contacts": len(state.pairs), "n": state.n,
                                                       "cell_m": [float(v) for v in state.cell]})
-    from ..engine.plan import build_plan
+    from lammps_triax.lammps.plan import build_plan
     plan = build_plan(spec)
     results = []
     for i, stage in shear_stages(spec):
@@ -348,7 +348,7 @@ def _with_eps_end(spec: RunSpec, eps_end: Optional[float]) -> RunSpec:
 
 def compare_results(results: list[CheckResult], out: Path) -> tuple[Path, Path, list[Path]]:
     """Table (CSV + markdown) and one overlay figure per run and shear stage."""
-    from . import compare
+    from lammps_triax.yade import compare
     rows, figs = [], []
     for r in results:
         hs = {code: compare.read(p, r.initial) for code, p in r.lammps.items()}
@@ -368,13 +368,13 @@ def yade_check(program, out, only=None, remaps: tuple = (), eps_end: Optional[fl
                progress: bool = True, from_yade_packing: bool = False) -> tuple[Path, Path, list[Path]]:
     """``lammps-triax yade-check``: every run of ``program`` in LAMMPS and YADE from the same state
     (``from_yade_packing``: each run starts from its cloud compressed in YADE, see packing_check)."""
-    from ..program import load_program
+    from lammps_triax.model.program import load_program
     prog = load_program(program)
     runs = [r for r in prog.runs if not only or r.name in only]
     if not runs:
         raise FileNotFoundError(f"no run named {', '.join(only or [])} in {program}")
     if any(r.sample.target_rd is not None or r.sample.target_e0 is not None for r in runs):
-        from ..preparation import resolve_targets
+        from lammps_triax.workflows.preparation import resolve_targets
         runs = [resolve_targets(r, cache_dir=Path(out) / "_preparation", say=print) for r in runs]
     if yade and yade_executable() is None:
         raise FileNotFoundError("yade is not installed (apt-get install -y yade); --no-yade runs LAMMPS only")
@@ -386,7 +386,7 @@ def yade_check(program, out, only=None, remaps: tuple = (), eps_end: Optional[fl
             print(f"{spec.name}: no drained or undrained stage, skipped")
             continue
         if from_yade_packing:
-            from .packing_check import with_yade_packing
+            from lammps_triax.yade.packing_check import with_yade_packing
             if progress:
                 print(f"{spec.name}: compressing its cloud in YADE and exporting the packing ...", flush=True)
             spec = with_yade_packing(spec, base / spec.name / "yade_packing")

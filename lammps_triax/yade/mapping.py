@@ -1,6 +1,6 @@
 """The study's contact law expressed as YADE ``CohFrictMat`` arguments (pure Python, no yade import).
 
-Target law (see :mod:`lammps_triax.contact`), per pair of spheres of radii r1, r2:
+Target law (see :mod:`lammps_triax.model.contact`), per pair of spheres of radii r1, r2:
 
     kn    = 2 Ec r1 r2 / (r1 + r2)
     ks    = νc kn,                 |Fs| ≤ μ Fn

@@ -3,7 +3,7 @@
 :func:`yade_packing` places the run's cloud (its size classes and random positions, as LAMMPS would
 start) in YADE, compresses it isotropically to p′0 there (``yade_triax.py`` stage ``isotropic``,
 friction μ_prep, the same time step and damping), and YADE writes the packing in the CSV layout of
-:mod:`lammps_triax.packing`.  :func:`with_yade_packing` returns the run with
+:mod:`lammps_triax.model.packing`.  :func:`with_yade_packing` returns the run with
 ``sample.packing`` set to that file; ``lammps-triax yade-check PROGRAM --from-yade-packing`` then
 prepares it in LAMMPS from the packing (contact history zero) and shears that one state in LAMMPS
 and YADE, with the comparison table of :mod:`lammps_triax.yade.compare`.
@@ -15,15 +15,15 @@ from pathlib import Path
 
 import numpy as np
 
-from ..specs import RunSpec
-from . import harness
+from lammps_triax.model.specs import RunSpec
+from lammps_triax.yade import harness
 
 PACKING_FILE = "packing.csv"
 
 
 def cloud_state(spec: RunSpec) -> harness.PackingState:
     """The run's initial cloud at rest, as a state for YADE (no contacts)."""
-    from ..engine.plan import build_plan
+    from lammps_triax.lammps.plan import build_plan
     plan = build_plan(spec)
     L = np.full(3, float(plan.side))
     n = plan.n
@@ -36,8 +36,8 @@ def cloud_state(spec: RunSpec) -> harness.PackingState:
 
 def yade_packing(spec: RunSpec, folder: Path, timeout: float = harness.YADE_TIMEOUT_S) -> Path:
     """Compress the run's cloud in YADE to p′0 (friction μ_prep) and export it; returns the CSV."""
-    from ..engine.plan import build_plan, prep_friction
-    from ..engine.render import _g
+    from lammps_triax.lammps.plan import build_plan, prep_friction
+    from lammps_triax.lammps.render import _g
     folder = Path(folder)
     state = cloud_state(spec)
     plan = build_plan(spec)

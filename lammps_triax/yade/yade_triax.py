@@ -38,7 +38,7 @@ Job JSON (SI units; relative paths are relative to the job file's directory)
       "out_csv": path,                      # history (or two-sphere) CSV
       "save_state": path,                   # optional: O.save() after the last stage (.yade.gz)
       "packing_csv": path                   # optional: the spheres after the last stage in the CSV
-                                            #   packing layout of lammps_triax.packing (box line, then
+                                            #   packing layout of lammps_triax.model.packing (box line, then
                                             #   x,y,z,radius; periodic centres wrapped into the cell)
     }
 
@@ -130,7 +130,7 @@ META_TAG = "lammps_triax_meta"  # O.tags key holding what a reloaded state needs
 def d50_by_mass(radii):
     """Median diameter by mass, interpolated in log d between mass centres of the diameters.
 
-    Same rule as ``lammps_triax.psd.SizeClasses.d50_by_mass`` (equal diameters form one class),
+    Same rule as ``lammps_triax.model.psd.SizeClasses.d50_by_mass`` (equal diameters form one class),
     so a sample built from size classes gives the same d50 on both sides.
     """
     mass = {}
@@ -508,7 +508,7 @@ class YadeTriaxJob:
             json.dump(self.summary, f, indent=2)
 
     def write_packing(self, path):
-        """The spheres in lammps_triax.packing's CSV layout: '# box: xlo xhi ylo yhi zlo zhi', then
+        """The spheres in lammps_triax.model.packing's CSV layout: '# box: xlo xhi ylo yhi zlo zhi', then
         x,y,z,radius at full precision (a periodic cell's origin is 0; centres wrapped into it)."""
         from yade import O
         L = self.box()

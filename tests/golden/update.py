@@ -4,7 +4,7 @@
 """
 from pathlib import Path
 
-from lammps_triax.engine.export import export_program
+from lammps_triax.runs.export import export_program
 
 HERE = Path(__file__).resolve().parent
 

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import jinja2
 
-from .plan import RunPlan, StagePlan
+from lammps_triax.lammps.plan import RunPlan, StagePlan
 
 
 def templates_dir() -> Path:

@@ -10,10 +10,10 @@ lines, so two stages of one kind stay two lines):
 
 N is the number of load cycles, continuous: the reversals of ``stage<i>_reversals.csv``
 fall at N = ½, 1, 1½, …, linear in steps in between (cycle n holds legs 2n − 1 and 2n,
-as in :mod:`lammps_triax.cyclic`).  Lab curves (``lab=TMD8`` …, folder in the format of
+as in :mod:`lammps_triax.postprocess.cyclic`).  Lab curves (``lab=TMD8`` …, folder in the format of
 ``../shared/kfsdb``) are drawn dashed on the panels whose columns the lab test has.  With
 ``dumps=True`` and dumps in the run folder, ``fabric_eps_a.png`` adds the contact-normal
-fabric anisotropy and the fraction of strong contacts from :mod:`lammps_triax.analysis`.
+fabric anisotropy and the fraction of strong contacts from :mod:`lammps_triax.postprocess`.
 """
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure   # no pyplot: no global backend or figure state (notebooks keep theirs)
 
-from .analysis.run import history_with_stage_index
+from lammps_triax.postprocess.run import history_with_stage_index
 
 SHEAR_STAGES = ("drained", "undrained", "cyclic", "dss")
 PREP_STAGES = ("compress", "equilibrate")
@@ -64,7 +64,7 @@ def _scale(col: str) -> float:
 def _lab_test(lab: Optional[str], lab_dir):
     if not lab:
         return None
-    from .lab.kfsdb import LabDatabase
+    from lammps_triax.lab.kfsdb import LabDatabase
     return LabDatabase(lab_dir).load(lab)
 
 
@@ -84,9 +84,9 @@ def reversal_steps(run_dir: Path, stage_index: int) -> np.ndarray:
 
 
 def cyclic_states(run_dir: Path, stage_index: int, rows: pd.DataFrame) -> pd.DataFrame:
-    """A cyclic stage's history rows and reversal states by step (:func:`lammps_triax.cyclic.stage_states`,
+    """A cyclic stage's history rows and reversal states by step (:func:`lammps_triax.postprocess.cyclic.stage_states`,
     so the curves reach the amplitude at every reversal), with the cycle count ``N``."""
-    from .cyclic import MEASURES, read_reversals, stage_states
+    from lammps_triax.postprocess.cyclic import MEASURES, read_reversals, stage_states
     path = Path(run_dir) / f"stage{stage_index}_reversals.csv"
     cols = ["step", "q_kPa", "p_kPa", "eps_a", "Z", "r_u"]
     rev = read_reversals(path) if path.exists() else pd.DataFrame(columns=cols)
@@ -113,8 +113,8 @@ def cycle_number(steps, start: int, reversals) -> np.ndarray:
 def run_state_note(run_dir) -> str:
     """"" for a complete run; else what the figures must say: failed (reason), interrupted, running,
     or no record at all."""
-    from .engine.runner import folder_status
-    from .io import read_json
+    from lammps_triax.runs.runner import folder_status
+    from lammps_triax.io import read_json
     status = folder_status(run_dir)
     if status == "complete":
         return ""
@@ -130,7 +130,7 @@ def run_state_note(run_dir) -> str:
 def check_plot_inputs(run_dir: Path, dumps: bool) -> pd.DataFrame:
     """What a figure needs, before any is drawn: a run folder with history rows (and dumps for
     ``dumps``); returns the history."""
-    from .validation import SpecError
+    from lammps_triax.model.validation import SpecError
     if not (run_dir / "history.csv").is_file():
         raise SpecError(f"{run_dir} is not a run folder: no history.csv" if run_dir.is_dir()
                         else f"{run_dir} is a file, not a run folder" if run_dir.exists()
@@ -141,7 +141,7 @@ def check_plot_inputs(run_dir: Path, dumps: bool) -> pd.DataFrame:
     if not len(h):
         raise SpecError(f"{run_dir / 'history.csv'} holds no rows (empty or header only): nothing to plot")
     if dumps:
-        from .analysis.run import stage_dumps
+        from lammps_triax.postprocess.run import stage_dumps
         if not stage_dumps(run_dir):
             raise SpecError(f"--dumps: {run_dir} has no dumps (dump.<stage>.atoms.lammpstrj and .contacts; "
                             "the program's output.dump_every writes them)")
@@ -153,7 +153,7 @@ def plot_run(run_dir, lab: Optional[str] = None, lab_dir=None, out=None, dumps: 
 
     A run that is not complete (failed, interrupted, running) says so on every figure (red, top)
     and in the PNG's Description; :func:`run_state_note` gives the same words to the terminal."""
-    from .validation import SpecError
+    from lammps_triax.model.validation import SpecError
     run_dir = Path(run_dir)
     h = check_plot_inputs(run_dir, dumps)
     try:
@@ -161,7 +161,7 @@ def plot_run(run_dir, lab: Optional[str] = None, lab_dir=None, out=None, dumps: 
     except (KeyError, FileNotFoundError) as exc:
         raise SpecError(f"--lab {lab}: {exc.args[0] if isinstance(exc, KeyError) else exc}") from None
     if dumps:
-        from .analysis.run import analyse_run
+        from lammps_triax.postprocess.run import analyse_run
         fabric = analyse_run(run_dir, stages=SHEAR_STAGES)
         if not len(fabric):
             raise SpecError(f"--dumps: {run_dir} has no dumps of a shear stage ({', '.join(SHEAR_STAGES)})")

@@ -123,7 +123,7 @@ def compiled_kernel():
 
 def _g(x: float) -> float:
     """The value a template writes for ``x`` (render._g: 12 significant digits)."""
-    from .render import _g as fmt
+    from lammps_triax.lammps.render import _g as fmt
     return float(fmt(x))
 
 
@@ -261,7 +261,7 @@ def _r15_3(a: float, b: float, c: float) -> list:
 
 
 def _lammps():
-    from .._mpi import lammps_module
+    from lammps_triax.lammps.mpi import lammps_module
     return lammps_module()
 
 

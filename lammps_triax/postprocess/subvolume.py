@@ -168,8 +168,8 @@ def inner_void_ratio_of_restart(restart, cutoff: float, margin: float = 0.5) -> 
     templates' slab product, and e.
     """
     from pathlib import Path
-    from ._mpi import lammps_module
-    from .engine.plan import WallPlan
+    from lammps_triax.lammps.mpi import lammps_module
+    from lammps_triax.lammps.plan import WallPlan
     lmp = lammps_module().lammps(cmdargs=["-log", "none", "-screen", "none", "-nocite"])
     try:
         lmp.command(f"read_restart {Path(restart)}")

@@ -41,10 +41,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional
 
-from .invariants import relative_density, void_ratio_at_rd
-from .io import atomic_write_json, atomic_write_text, read_json
-from .specs import Compress, RunSpec
-from .validation import SpecError, to_dict
+from lammps_triax.model.invariants import relative_density, void_ratio_at_rd
+from lammps_triax.io import atomic_write_json, atomic_write_text, read_json
+from lammps_triax.model.specs import Compress, RunSpec
+from lammps_triax.model.validation import SpecError, to_dict
 
 #: bump when the way a compression is run changes (invalidates every cache entry)
 METHOD_VERSION = 1
@@ -201,7 +201,7 @@ def compression_spec(spec: RunSpec, mu: float, pressures) -> RunSpec:
     # start after it (first_stage_folder)
     name = f"prep_mu{mu:.6g}"
     return spec.replace(name=name, sample=sample, stages=stages, compare_with=None,
-                        notes="lammps_triax.preparation compression")
+                        notes="lammps_triax.workflows.preparation compression")
 
 
 def compress_series(spec: RunSpec, mu: float, pressures, store: Store, say: Callable = lambda s: None) -> list:
@@ -209,7 +209,7 @@ def compress_series(spec: RunSpec, mu: float, pressures, store: Store, say: Call
     rows = store.find(mu, pressures)
     if rows is not None:
         return rows
-    from .engine.runner import run_spec
+    from lammps_triax.runs.runner import run_spec
     cs = compression_spec(spec, mu, pressures)
     folder = store.run_dir(mu, pressures)
     folder.parent.mkdir(parents=True, exist_ok=True)
@@ -418,7 +418,7 @@ def plot_limits(table, path) -> Path:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from .io import atomic_output
+    from lammps_triax.io import atomic_output
     fig, ax = plt.subplots(figsize=(6, 4.5))
     for (bnd, mu), g in table.groupby(["boundary", "mu_prep"], sort=True):
         ls = "-" if bnd == "walls" else "--"
@@ -440,8 +440,8 @@ def plot_limits(table, path) -> Path:
 def check_limit_settings(settings: LimitSettings) -> None:
     """``limits`` arguments: the limit pressure a stress the servo can hold, the curve an increasing
     series of pressures from it (each point compresses on from the one before)."""
-    from .specs import P_MAX, P_MIN, UNIT_HINTS
-    from .validation import check_range
+    from lammps_triax.model.specs import P_MAX, P_MIN, UNIT_HINTS
+    from lammps_triax.model.validation import check_range
     check_range("--p", settings.p, P_MIN, P_MAX, unit=" Pa",
                 hint="the pressure of e_min and e_max, " + UNIT_HINTS["kPa"])
     c = [float(x) for x in settings.curve]
@@ -453,8 +453,8 @@ def check_limit_settings(settings: LimitSettings) -> None:
 
 
 def _limits_cli(args) -> int:
-    from .program import load_program
-    from .specs import Sample
+    from lammps_triax.model.program import load_program
+    from lammps_triax.model.specs import Sample
     settings = LimitSettings(p=args.p, curve=tuple(args.curve))
     check_limit_settings(settings)
     if args.program is not None:
@@ -467,7 +467,7 @@ def _limits_cli(args) -> int:
     # default: beside the output folder, where 'lammps-triax run ... --out' keeps it (runs/_preparation)
     cache = Path(args.cache) if args.cache else out.parent / "_preparation"
     # every compression first, in parallel where --jobs or --scheduler give workers; then the table from the cache
-    from .engine.executor import Executor, Job
+    from lammps_triax.workflows.executor import Executor, Job
     with Executor(args.jobs, args.scheduler) as ex:
         here = {"say": lambda s: print(s, flush=True)} if ex.inline else {}
         jobs = [Job(compress_cached, (spec, mu, list(settings.curve), cache), here, label=f"{spec.name}_mu{mu:g}")
@@ -503,7 +503,7 @@ def add_cli(subparsers) -> None:
                    help="compression curve pressures, Pa, starting at --p (default 100e3 ... 400e3)")
     p.add_argument("--out", type=Path, default=Path("runs/limits"), help="folder for limits.csv and the figure")
     p.add_argument("--jobs", type=int, default=1, help="compressions in parallel (local Dask worker processes)")
-    from .engine.executor import add_scheduler_option
+    from lammps_triax.workflows.executor import add_scheduler_option
     add_scheduler_option(p)
     p.add_argument("--cache", type=Path, default=None,
                    help="preparation cache (default OUT/../_preparation, the one 'lammps-triax run --out' uses)")

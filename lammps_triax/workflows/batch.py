@@ -6,12 +6,12 @@ import warnings
 from typing import Optional
 from pathlib import Path
 
-from ..program import load_program
-from ..specs import RunSpec
-from ..validation import SpecError
-from .driver import RunFailed
-from .executor import Executor, Job, Outcome, check_jobs
-from .runner import RunFolderError, folder_status, run_spec
+from lammps_triax.model.program import load_program
+from lammps_triax.model.specs import RunSpec
+from lammps_triax.model.validation import SpecError
+from lammps_triax.lammps.driver import RunFailed
+from lammps_triax.workflows.executor import Executor, Job, Outcome, check_jobs
+from lammps_triax.runs.runner import RunFolderError, folder_status, run_spec
 
 
 def check_lab_references(runs: list[RunSpec], lab_dir=None) -> None:
@@ -23,7 +23,7 @@ def check_lab_references(runs: list[RunSpec], lab_dir=None) -> None:
     wanted = [(s.name, s.compare_with) for s in runs if s.compare_with]
     if not wanted:
         return
-    from ..lab.kfsdb import LabDatabase, LabDataMissing
+    from lammps_triax.lab.kfsdb import LabDatabase, LabDataMissing
     try:
         ids = set(LabDatabase(lab_dir).ids())
     except LabDataMissing as exc:
@@ -47,7 +47,7 @@ def _one(spec: RunSpec, folder: Path, force: bool, resume: bool, progress: bool,
         skip = resume and not force and folder_status(folder) == "complete"
         first = None
         if cache is not None and cache.exists():
-            from ..preparation import first_stage_folder
+            from lammps_triax.workflows.preparation import first_stage_folder
             first = first_stage_folder(spec, cache)
         rec = run_spec(spec, folder, force=force, resume=resume, progress=progress, first_stage_from=first)
         return spec.name, rec["status"], "already complete, skipped" if skip else ""
@@ -78,7 +78,7 @@ def run_program(program_path, out, force: bool = False, resume: bool = False, jo
     returns 0 if all runs complete.
 
     ``inertial_number``: run every shear stage at this target I instead of the program's rates
-    (``lammps_triax.rates``; run.json records it).  ``fast``: every stage of a checked kind at the
+    (``lammps_triax.model.rates``; run.json records it).  ``fast``: every stage of a checked kind at the
     checked I (``RunSpec.with_verified_rates``) where that is faster.  Every run of every program
     and the density calibrations go through one :class:`~.executor.Executor` (:func:`_schedule`):
     here with ``jobs`` 1, else on ``jobs`` local worker processes or the Dask ``scheduler``.
@@ -105,7 +105,7 @@ def run_program(program_path, out, force: bool = False, resume: bool = False, jo
             raise RunFolderError(f"no run named {', '.join(sorted(missing))} in {program_path}")
     check_specs([s for _, s in work])
     cache = Path(out) / "_preparation"
-    from .._mpi import mpi_rank_size
+    from lammps_triax.lammps.mpi import mpi_rank_size
     rank, _ = mpi_rank_size()
     say = print if rank == 0 else (lambda *a, **k: None)  # under mpirun every rank drives; one reports
     work, twins = _twins(work)
@@ -126,7 +126,7 @@ def _twins(work: list) -> tuple[list, list]:
     """``work`` without runs that compute what an earlier one does (same spec apart from name,
     notes and compare_with, ``runner.same_run_key``; e.g. a sample that two thesis tables
     share), and those as [(program, spec, (program, spec) of the one that runs)]."""
-    from .runner import same_run_key
+    from lammps_triax.runs.runner import same_run_key
     first, keep, twins = {}, [], []
     for g, spec in work:
         k = same_run_key(spec)
@@ -139,9 +139,9 @@ def _twins(work: list) -> tuple[list, list]:
 
 
 def _copy(source: Path, spec: RunSpec, folder: Path, force: bool, resume: bool) -> tuple[str, str, str]:
-    from ..io import read_json
-    from ..specs import run_spec_from_dict
-    from .runner import copy_run
+    from lammps_triax.io import read_json
+    from lammps_triax.model.specs import run_spec_from_dict
+    from lammps_triax.runs.runner import copy_run
     if folder_status(source) != "complete":
         return spec.name, "failed", f"not run: the same run {source} did not complete"
     # the source's spec as it ran (a density target resolved to its μ_prep, with the note), renamed
@@ -156,7 +156,7 @@ def _copy(source: Path, spec: RunSpec, folder: Path, force: bool, resume: bool) 
 def _resolve_and_run(spec: RunSpec, folder: Path, cache: Path, force: bool, resume: bool, progress: bool = False,
                      say=lambda s: None) -> tuple[str, str, str]:
     if _has_target(spec):
-        from ..preparation import resolve_targets
+        from lammps_triax.workflows.preparation import resolve_targets
         try:
             spec = resolve_targets(spec, cache_dir=cache, say=say)
         except SpecError as exc:
@@ -179,7 +179,7 @@ def _schedule(work: list, out: Path, cache: Path, ex: Executor, force: bool, res
     Each run's search depends only on its own cloud and target, so it finds the same μ_prep
     wherever and beside whatever it runs.
     """
-    from ..preparation import Store, calibrate, compress_cached, shared_compressions
+    from lammps_triax.workflows.preparation import Store, calibrate, compress_cached, shared_compressions
     here = {"say": say} if ex.inline else {}   # (a worker's output goes nowhere)
     targeted = [s for _, s in work if _has_target(s)]
     shared, seen = [], set()
@@ -216,7 +216,7 @@ def _has_target(spec: RunSpec) -> bool:
 def check_specs(specs: list[RunSpec]) -> None:
     """Everything ``run`` checks before anything runs (``show`` checks the same): each spec's plan
     (box, time step, stage keys; a density target with any μ_prep standing in) and the lab ids."""
-    from ..engine.plan import build_plan
+    from lammps_triax.lammps.plan import build_plan
     for spec in specs:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")

@@ -27,8 +27,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .specs import RunSpec, check_rate_or_inertial_number, run_spec_from_dict
-from .validation import SpecError, unknown_key_error
+from lammps_triax.model.specs import RunSpec, check_rate_or_inertial_number, run_spec_from_dict
+from lammps_triax.model.validation import SpecError, unknown_key_error
 
 if sys.version_info >= (3, 11):
     import tomllib

@@ -14,7 +14,7 @@ Where the jobs run (:class:`Executor`):
   (:func:`jobqueue_cluster`; ``pip install .[cluster]``).
 
 Isolation: a Dask task does not run its job itself; it starts a fresh Python process for it
-(``python -m lammps_triax.engine.executor JOB RESULT``) and waits, so a LAMMPS crash, a numba or
+(``python -m lammps_triax.workflows.executor JOB RESULT``) and waits, so a LAMMPS crash, a numba or
 MPI state ends that process only: the worker goes on and the job is reported failed.
 
 Faults: a worker that dies (SIGKILL, a lost node) loses no run.  Its job's process sees its parent
@@ -33,7 +33,7 @@ sessions (the terminal's SIGINT does not reach them), so only this path stops th
 Progress: one display per executor (a whole study, however many batches it submits): jobs done,
 running and failed, with an ETA; the scheduler and dashboard addresses are printed when a cluster
 starts.  Each job's process gets ``LAMMPS_TRIAX_WORKER`` (the worker's address and name, the task
-key), which :func:`lammps_triax.engine.runner.run_spec` records in run.json (``worker``).
+key), which :func:`lammps_triax.runs.runner.run_spec` records in run.json (``worker``).
 """
 from __future__ import annotations
 
@@ -53,7 +53,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Optional, Sequence
 
-from ..validation import SpecError
+from lammps_triax.model.validation import SpecError
 
 ENV_SCHEDULER = "LAMMPS_TRIAX_SCHEDULER"
 ENV_WORKER = "LAMMPS_TRIAX_WORKER"
@@ -118,7 +118,7 @@ def using(jobs: int = 1, scheduler: Optional[str] = None, **kw):
 
 
 def add_scheduler_option(parser) -> None:
-    """``--scheduler``: where a many-run command sends its runs (lammps_triax.engine.executor)."""
+    """``--scheduler``: where a many-run command sends its runs (lammps_triax.workflows.executor)."""
     parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
                         help="a running Dask scheduler (tcp://HOST:PORT; its workers must see --out under the same "
                              "path) or a dask-jobqueue cluster spec (FILE.toml); default: $LAMMPS_TRIAX_SCHEDULER, "
@@ -427,7 +427,7 @@ def jobqueue_cluster(path: Path):
         job_script_prologue = ["source ~/venv/bin/activate"]
 
     Each worker runs one job at a time (``cores`` = ``processes`` = 1 unless given)."""
-    from ..program import tomllib
+    from lammps_triax.model.program import tomllib
     try:
         spec = tomllib.loads(Path(path).read_text())
     except (OSError, ValueError) as exc:
@@ -505,7 +505,7 @@ def _terminate(proc: subprocess.Popen) -> None:
 
 def _attempted(folder: Path, key: str) -> bool:
     """Whether an earlier attempt of task ``key`` wrote the run folder's record."""
-    from ..io import read_json
+    from lammps_triax.io import read_json
     try:
         return (read_json(folder / "run.json").get("worker") or {}).get("task") == key
     except (OSError, ValueError, AttributeError):
@@ -526,9 +526,9 @@ def _watch_parent(poll: float = POLL_S) -> None:
 
 
 def _child(inp: str, out: str) -> int:
-    from ..io import atomic_write_bytes
-    from .runner import RunLock
-    from .signals import Terminated
+    from lammps_triax.io import atomic_write_bytes
+    from lammps_triax.runs.runner import RunLock
+    from lammps_triax.lammps.signals import Terminated
 
     def terminated(signum, frame):   # outside a run (whose runner defers it to the chunk's end)
         raise Terminated(128 + signum)

@@ -1,4 +1,4 @@
-"""Run a list of specs, in parallel (``lammps_triax.engine.executor``), and return their histories.
+"""Run a list of specs, in parallel (``lammps_triax.workflows.executor``), and return their histories.
 
 Each spec runs in its own folder ``OUT/<spec.name>-<key>``, ``key`` a hash of the spec, so a
 folder holds exactly one spec and a complete run of the same spec is reused instead of run
@@ -22,7 +22,7 @@ from typing import Optional
 
 import pandas as pd
 
-from .specs import RunSpec
+from lammps_triax.model.specs import RunSpec
 
 
 def spec_key(spec: RunSpec) -> str:
@@ -54,7 +54,7 @@ class SweepResult:
     def history(self) -> Optional[pd.DataFrame]:
         """history.csv of the run (None if it failed)."""
         if self._history is None and self.ok:
-            from .history import read_history
+            from lammps_triax.postprocess.history import read_history
             self._history = read_history(self.folder)
         return self._history
 
@@ -70,8 +70,8 @@ def _sources(todo: dict, out: Path) -> dict:
     in the shearing friction, which is set after the compression).  The run then starts from that
     run's stage-1 restart (``run_spec(first_stage_from=...)`` checks the match again, command for
     command), bit for bit the run it would have been."""
-    from .engine.plan import build_plan
-    from .engine.runner import first_stage_key
+    from lammps_triax.lammps.plan import build_plan
+    from lammps_triax.runs.runner import first_stage_key
     have = {}
     for path in sorted(out.glob("*/run.json")):
         if path.parent in todo:
@@ -99,7 +99,7 @@ def _run_one(spec: RunSpec, folder: Path, source: Optional[Path] = None, resume:
     """Run ``spec`` in ``folder``; with ``resume`` an unfinished run of the same spec there (a
     study stopped by Ctrl-C, a worker that died) is continued from its last completed stage,
     anything else in the folder starts again."""
-    from .engine.runner import run_spec
+    from lammps_triax.runs.runner import run_spec
     t0 = time.perf_counter()
     try:
         rec = _record_of(spec, folder) if resume else None
@@ -123,7 +123,7 @@ def run_specs(specs: Sequence[RunSpec], out, jobs: int = 2, reuse: bool = True,
     computed starts after it (:func:`_sources`).  Two specs with the same name and content share
     one folder and run once.
     """
-    from .engine.executor import Job, using
+    from lammps_triax.workflows.executor import Job, using
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     folders = [run_folder(s, out) for s in specs]

@@ -28,11 +28,11 @@ import warnings
 from pathlib import Path
 from typing import Optional
 
-from ..io import atomic_write_json, atomic_write_text, read_json
-from ..program import load_program
-from ..specs import RunSpec
-from .plan import RunPlan, build_plan, write_cloud_data
-from .render import render_deck
+from lammps_triax.io import atomic_write_json, atomic_write_text, read_json
+from lammps_triax.model.program import load_program
+from lammps_triax.model.specs import RunSpec
+from lammps_triax.lammps.plan import RunPlan, build_plan, write_cloud_data
+from lammps_triax.lammps.render import render_deck
 
 DECK = "in.lmp"
 
@@ -54,7 +54,7 @@ def export_run(spec: RunSpec, folder, plan: Optional[RunPlan] = None, prepare_se
     ``prepare_serial``: also write ``prep.lmp`` (the preparation stages, run serially) and
     ``shear.lmp`` (the rest, from the preparation's restart, for ``mpirun``): preparing on
     several ranks biased the packings (issue 7 note), shearing on several ranks did not."""
-    from .runner import _friction_after, plan_record, versions
+    from lammps_triax.runs.runner import _friction_after, plan_record, versions
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     plan = plan or build_plan(spec)
@@ -83,7 +83,7 @@ def export_run(spec: RunSpec, folder, plan: Optional[RunPlan] = None, prepare_se
 
 def deck_results(folder: Path) -> list[str]:
     """Outputs of a deck that ran in ``folder`` (history, logs, restarts, dumps, run.json)."""
-    from .runner import _run_file
+    from lammps_triax.runs.runner import _run_file
     if not folder.is_dir():
         return []
     return sorted(p.name for p in folder.iterdir() if _run_file(p) and p.name != "cloud.data"
@@ -94,7 +94,7 @@ def export_program(program_path, out, prepare_serial: bool = False, force: bool 
     """Write every run's deck folder under ``out/<program>``.  A folder that holds a run's results
     is refused (before anything is written) unless ``force``, which removes them: a new deck over
     old results would make ``collect`` pair the new spec with the old data."""
-    from .runner import RunFolderError, _clean
+    from lammps_triax.runs.runner import RunFolderError, _clean
     prog = load_program(program_path)
     base = Path(out) / prog.name
     for spec in prog.runs:
@@ -228,7 +228,7 @@ def collect(folder) -> list[Path]:
                   "reason": None if status == "complete" else (err or f"{len(stages)} of {n_stages} stages finished"),
                   "spec": meta["spec"], "seed": meta["spec"]["sample"]["seed"], "plan": meta["plan"],
                   "stages": stages, "versions": meta.get("versions", {})}
-        from .runner import summarise
+        from lammps_triax.runs.runner import summarise
         if (run / "history.csv").exists():
             record["summary"] = summarise(run, record)
         atomic_write_json(run / "run.json", record)
@@ -239,7 +239,7 @@ def collect(folder) -> list[Path]:
 def run_deck(folder, np: int = 1, timeout: Optional[float] = None, deck: str = DECK,
              log: str = "log.lammps") -> subprocess.CompletedProcess:
     """Run an exported deck with this environment's ``lmp`` (and ``mpirun`` for np > 1)."""
-    from .._mpi import lmp_executable, mpi_env, mpirun_executable
+    from lammps_triax.lammps.mpi import lmp_executable, mpi_env, mpirun_executable
     cmd = [lmp_executable(), "-in", deck, "-log", log, "-screen", "none", "-nocite"]
     if np > 1:
         cmd = [mpirun_executable(), "-np", str(np)] + cmd

@@ -10,8 +10,8 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Literal, Optional, Union
 
-from .rates import VERIFIED_I, VERIFIED_KINDS, inertial_number, rate_for_inertial_number
-from .validation import SpecError, build, check_range, to_dict
+from lammps_triax.model.rates import VERIFIED_I, VERIFIED_KINDS, inertial_number, rate_for_inertial_number
+from lammps_triax.model.validation import SpecError, build, check_range, to_dict
 
 #: the lab limits of Karlsruhe fine sand (DIN 18126), for reference only: DEM relative
 #: density is measured against the DEM's own limit void ratios.
@@ -26,7 +26,7 @@ UNIT_HINTS = {"Pa": "in Pa: 200 MPa is 200e6", "kPa": "in Pa: 200 kPa is 200e3",
 
 @dataclass(frozen=True)
 class Material:
-    """Sand grains and their contacts (see :mod:`lammps_triax.contact` for the mapping)."""
+    """Sand grains and their contacts (see :mod:`lammps_triax.model.contact` for the mapping)."""
 
     Ec: float = 200e6          # contact modulus, Pa: kn = 2 Ec r1 r2/(r1 + r2)
     nu_c: float = 0.3          # ks/kn
@@ -35,7 +35,7 @@ class Material:
     eta: float = 0.25          # rolling moment cap coefficient: |Mr| ≤ η (r1 + r2)/2 Fn
     density: float = 2650.0    # kg/m³
     damping: float = 0.2       # local (Cundall) damping coefficient, as YADE NewtonIntegrator.damping
-    # model extensions (lammps_triax.contact; all off in the thesis baseline)
+    # model extensions (lammps_triax.model.contact; all off in the thesis baseline)
     normal_model: Literal["hooke", "hertz"] = "hooke"   # hertz: Hertz normal + Mindlin tangential contact
     hertz_p_ref: float = 200e3     # Pa: pressure at which the Hertz contact is as stiff as the linear one
     surface_energy: float = 0.0    # J/m²: DMT adhesion, pull-off force 4π γ R_eff (needs normal_model 'hertz')
@@ -59,7 +59,7 @@ class Material:
 
 @dataclass(frozen=True)
 class Grading:
-    """Grain-size distribution of the sand, scaled for DEM (see :mod:`lammps_triax.psd`)."""
+    """Grain-size distribution of the sand, scaled for DEM (see :mod:`lammps_triax.model.psd`)."""
 
     d50: float = 0.14e-3       # m, of the real sand
     Cu: float = 1.5            # d60/d10
@@ -123,7 +123,7 @@ class Sample:
     target_e0: Optional[float] = None     # target void ratio after compression (needs calibration)
     target_rd: Optional[float] = None     # target relative density against the DEM limits (needs limits)
     walls: Walls = field(default_factory=Walls)   # wall settings, used when boundary = "walls"
-    # start from this packing file instead of a random cloud (lammps_triax.packing: CSV or LAMMPS data);
+    # start from this packing file instead of a random cloud (lammps_triax.model.packing: CSV or LAMMPS data);
     # n is taken from it. Left out of to_dict() when unset, so records without it are unchanged
     packing: Optional[str] = field(default=None, metadata={"omit_if_default": True})
 
@@ -147,7 +147,7 @@ class Sample:
 
     def _take_packing(self, prefix: str) -> None:
         """n from the packing file (a different n given with it is an error); no density target."""
-        from .packing import read_packing
+        from lammps_triax.model.packing import read_packing
         if self.target_e0 is not None or self.target_rd is not None:
             raise SpecError(f"{prefix}.packing: the packing sets the density; leave out target_e0/target_rd")
         pk = read_packing(self.packing, periodic=self.boundary == "periodic")
@@ -191,7 +191,7 @@ class Drained:
 
     kind: Literal["drained"] = "drained"
     rate: float = 0.08               # axial strain rate (1/s), engineering: eps_a = rate·t
-    inertial_number: Optional[float] = None  # target I = ε̇ d50 √(ρ/p′0); when set, the rate follows from it (lammps_triax.rates)
+    inertial_number: Optional[float] = None  # target I = ε̇ d50 √(ρ/p′0); when set, the rate follows from it (lammps_triax.model.rates)
     eps_a_end: float = 0.25
     cell_pressure: Optional[float] = None   # Pa; None: sample.p0
     gain: float = 100.0              # lateral servo gain (1/s): error ≈ lateral strain rate / gain
@@ -226,7 +226,7 @@ class Undrained:
 
     kind: Literal["undrained"] = "undrained"
     rate: float = 0.08
-    inertial_number: Optional[float] = None  # target I = ε̇ d50 √(ρ/p′0); when set, the rate follows from it (lammps_triax.rates)
+    inertial_number: Optional[float] = None  # target I = ε̇ d50 √(ρ/p′0); when set, the rate follows from it (lammps_triax.model.rates)
     eps_a_end: float = 0.10
     lateral: Lateral = "equal_strain"
 
@@ -262,7 +262,7 @@ class Cyclic:
     kind: Literal["cyclic"] = "cyclic"
     q_amp: float = 60e3              # Pa, deviator amplitude
     rate: float = 0.001              # |axial strain rate| (1/s), the study's value
-    inertial_number: Optional[float] = None  # target I = ε̇ d50 √(ρ/p′0); when set, the rate follows from it (lammps_triax.rates)
+    inertial_number: Optional[float] = None  # target I = ε̇ d50 √(ρ/p′0); when set, the rate follows from it (lammps_triax.model.rates)
     max_cycles: int = 100
     ru_liq: float = 0.95             # threshold of "p_drop" and "r_u"
     eps_da_liq: float = 0.05         # threshold of "eps_da"
@@ -352,7 +352,7 @@ class Numerics:
     inertial_warn: float = 1e-3      # warn when I = ε̇ d50 √(ρ/p′) exceeds this
     inertial_max: float = 1e-2       # refuse a stage whose nominal I exceeds this
     # periodic-cell kinematics: "affine" = YADE's (particles carry the cell's velocity field, local
-    # damping on the fluctuation; lammps_triax.engine.kinematics), "x"/"v" = fix deform remap x/v
+    # damping on the fluctuation; lammps_triax.lammps.kinematics), "x"/"v" = fix deform remap x/v
     remap: Literal["x", "v", "affine"] = "affine"
     neigh_style: Literal["bin", "nsq"] = "nsq"   # nsq keeps contact ownership fixed (see engine.plan.atom_id)
     # guard: largest overlap / smaller radius of its contact.  0.3, not 0.15: dense undrained tests

@@ -36,7 +36,7 @@ from typing import Optional
 import numpy as np
 import pandas as pd
 
-from .readers import open_atoms, open_contacts
+from lammps_triax.postprocess.readers import open_atoms, open_contacts
 
 _DUMP_RE = re.compile(r"^dump\.(\d+)_(.+)\.atoms\.lammpstrj$")
 _STAGE_RE = re.compile(r"^#\s*stage\s+(\d+)\s*:\s*(\S+)")
@@ -95,8 +95,8 @@ def inner_margin(record: dict) -> float:
 def analyse_stage(sd: StageDumps, dt: float = 1.0, margin: float = 0.0, start=None, stop=None, step=None,
                   verbose: bool = False) -> pd.DataFrame:
     """:class:`SampleState` of one stage (frames ``start:stop:step``) as a DataFrame."""
-    from .state import SampleState      # MDAnalysis' analysis module: imported only when analysing
-    from .walls import wall_contacts
+    from lammps_triax.postprocess.state import SampleState      # MDAnalysis' analysis module: imported only when analysing
+    from lammps_triax.postprocess.walls import wall_contacts
     u = open_atoms(sd.atoms, dt=dt)
     try:
         ana = SampleState(u, open_contacts(sd.contacts), margin=margin, walls=wall_contacts(sd.stem), verbose=verbose)

@@ -8,20 +8,20 @@ import sys
 import warnings
 from pathlib import Path
 
-from .engine.executor import add_scheduler_option
-from .validation import SpecError
+from lammps_triax.workflows.executor import add_scheduler_option
+from lammps_triax.model.validation import SpecError
 
 
 def _run(args) -> int:
-    from .engine.batch import run_program
+    from lammps_triax.workflows.batch import run_program
     return run_program(args.program, args.out, force=args.force, resume=args.resume, jobs=args.jobs,
                        only=args.only, progress=not args.quiet, inertial_number=args.inertial_number,
                        fast=args.fast, scheduler=args.scheduler)
 
 
 def _show(args) -> int:
-    from .engine.batch import check_specs
-    from .program import load_program
+    from lammps_triax.workflows.batch import check_specs
+    from lammps_triax.model.program import load_program
     prog = load_program(args.program)
     check_specs(prog.runs)     # what run refuses, show refuses
     for spec in prog.runs:
@@ -32,7 +32,7 @@ def _show(args) -> int:
 
 
 def _plot(args) -> int:
-    from .plots import plot_run, run_state_note
+    from lammps_triax.report.plots import plot_run, run_state_note
     paths = plot_run(args.run_dir, lab=args.lab, lab_dir=args.lab_dir, out=args.out, dumps=args.dumps)
     for p in paths:
         print(p)
@@ -62,10 +62,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--quiet", action="store_true", help="no progress bars")
     r.add_argument("--inertial-number", type=float, default=None, metavar="I",
                    help="run every shear stage at target inertial number I instead of the program's rates "
-                        "(rate = I / (d50 sqrt(rho/p'0)); lammps_triax/rates.py says which I was checked)")
+                        "(rate = I / (d50 sqrt(rho/p'0)); lammps_triax/model/rates.py says which I was checked)")
     r.add_argument("--fast", action="store_true",
                    help="run the shear stages of the kinds checked for it at the checked inertial number "
-                        "(lammps_triax/rates.py: VERIFIED_I, VERIFIED_KINDS) where that is faster than the "
+                        "(lammps_triax/model/rates.py: VERIFIED_I, VERIFIED_KINDS) where that is faster than the "
                         "program's rate; run.json records it")
     r.set_defaults(func=_run)
 
@@ -79,7 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lab", help="lab test id to overlay (e.g. TMD8)")
     p.add_argument("--lab-dir", type=Path, default=None, help="lab data folder (default ../shared/kfsdb)")
     p.add_argument("--out", type=Path, default=None, help="folder for the PNGs (default RUN_DIR/figures)")
-    p.add_argument("--dumps", action="store_true", help="also the fabric figure from the run's dumps (lammps_triax.analysis)")
+    p.add_argument("--dumps", action="store_true", help="also the fabric figure from the run's dumps (lammps_triax.postprocess)")
     p.set_defaults(func=_plot)
 
     for extra in _extensions():
@@ -91,8 +91,8 @@ def _extensions():
     """Sub-commands contributed by other modules (each a function adding its sub-parser)."""
     import importlib
     out = []
-    for mod, fn in (("lammps_triax.engine.export", "add_cli"), ("lammps_triax.preparation", "add_cli"),
-                    ("lammps_triax.yade.harness", "add_cli"), ("lammps_triax.bench", "add_cli"),
+    for mod, fn in (("lammps_triax.runs.export", "add_cli"), ("lammps_triax.workflows.preparation", "add_cli"),
+                    ("lammps_triax.yade.harness", "add_cli"), ("lammps_triax.workflows.bench", "add_cli"),
                     ("lammps_triax.discrepancy.pipeline", "add_cli"), ("lammps_triax.report", "add_cli")):
         try:
             out.append(getattr(importlib.import_module(mod), fn))
@@ -111,15 +111,15 @@ def main(argv=None) -> int:
         print(f"lammps-triax: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as exc:   # Ctrl-C, or SIGTERM while a cluster runs (executor.Interrupted)
-        from .engine.executor import Interrupted
+        from lammps_triax.workflows.executor import Interrupted
         # (the other many-run commands reuse complete runs and continue the others by themselves)
         again = "resume with --resume" if args.command == "run" else "the same command continues its runs"
         print(f"lammps-triax: interrupted; {again}", file=sys.stderr)
         return 128 + (signal.SIGTERM if isinstance(exc, Interrupted) else signal.SIGINT)
     except Exception as exc:  # noqa: BLE001 - one clear line for run failures, traceback with -X dev
-        from .engine.driver import RunFailed
-        from .engine.executor import JobFailed
-        from .engine.runner import RunFolderError
+        from lammps_triax.lammps.driver import RunFailed
+        from lammps_triax.workflows.executor import JobFailed
+        from lammps_triax.runs.runner import RunFolderError
         if isinstance(exc, (RunFailed, RunFolderError, JobFailed, FileNotFoundError)):
             print(f"lammps-triax: error: {exc}", file=sys.stderr)
             return 1

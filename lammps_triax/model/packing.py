@@ -35,8 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .psd import SizeClasses
-from .validation import SpecError
+from lammps_triax.model.psd import SizeClasses
+from lammps_triax.model.validation import SpecError
 
 #: spheres whose radii differ by less than this (relative) are one size class
 RADIUS_RTOL = 1e-9
@@ -209,7 +209,7 @@ def read_packing(path, periodic: bool = True) -> Packing:
 
 def write_packing_csv(path, x, radius, L, title: str = "lammps_triax packing") -> Path:
     """Write the documented CSV layout (box lower corner at 0)."""
-    from .io import atomic_write_text
+    from lammps_triax.io import atomic_write_text
     rows = [f"# {title}", "# box: " + " ".join(f"0 {float(v)!r}" for v in L), "x,y,z,radius"]
     rows += [",".join(repr(float(v)) for v in (*xi, ri)) for xi, ri in zip(np.asarray(x, float), radius)]
     atomic_write_text(path, "\n".join(rows) + "\n")

@@ -6,9 +6,9 @@ fraction of strong contacts; ``compare_with_history`` lines it up with ``history
 Readers: :mod:`.readers` (MDAnalysis for atoms, pandas for contacts), formulas:
 :mod:`.measures`, per-frame analysis: :mod:`.state` (MDAnalysis ``AnalysisBase``).
 """
-from .cell import Cell
-from .readers import DumpTable, open_atoms, open_contacts
-from .run import analyse_run, analyse_stage, compare_with_history, history_with_stage_index, stage_dumps
+from lammps_triax.postprocess.cell import Cell
+from lammps_triax.postprocess.readers import DumpTable, open_atoms, open_contacts
+from lammps_triax.postprocess.run import analyse_run, analyse_stage, compare_with_history, history_with_stage_index, stage_dumps
 
 __all__ = ["Cell", "DumpTable", "open_atoms", "open_contacts", "analyse_run", "analyse_stage",
            "compare_with_history", "history_with_stage_index", "stage_dumps"]

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from ..invariants import deviator_stress, invariants_from_tensor
+from lammps_triax.model.invariants import deviator_stress, invariants_from_tensor
 
 
 def love_weber_stress(forces, branches, volume: float) -> np.ndarray:

@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .cell import Cell
-from .readers import DumpTable
+from lammps_triax.postprocess.cell import Cell
+from lammps_triax.postprocess.readers import DumpTable
 
 WALLS = ("xlo", "xhi", "ylo", "yhi", "zlo", "zhi")
 

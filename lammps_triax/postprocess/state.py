@@ -2,7 +2,7 @@
 
 :class:`SampleState` iterates the per-atom trajectory (MDAnalysis ``AnalysisBase``:
 ``_prepare`` / ``_single_frame`` / ``_conclude``), takes the contact frame of the same step
-and evaluates the measures of :mod:`lammps_triax.analysis.measures`; ``results.df`` is a
+and evaluates the measures of :mod:`lammps_triax.postprocess.measures`; ``results.df`` is a
 DataFrame with one row per frame (stresses in kPa, strains as fractions, like history.csv).
 Only one frame of each dump is in memory at a time.
 """
@@ -14,11 +14,11 @@ import numpy as np
 import pandas as pd
 from MDAnalysis.analysis.base import AnalysisBase
 
-from ..invariants import axial_strain, deviator_stress, mean_stress, void_ratio, volumetric_strain
-from ..subvolume import inner_box, sphere_box_volume, sphere_volume
-from . import measures as M
-from .cell import Cell
-from .readers import DumpTable, positions
+from lammps_triax.model.invariants import axial_strain, deviator_stress, mean_stress, void_ratio, volumetric_strain
+from lammps_triax.postprocess.subvolume import inner_box, sphere_box_volume, sphere_volume
+from lammps_triax.postprocess import measures as M
+from lammps_triax.postprocess.cell import Cell
+from lammps_triax.postprocess.readers import DumpTable, positions
 
 #: column order of ``SampleState.results.df`` (the ``*_wall_kPa`` ones: wall runs only)
 COLUMNS = ("step", "time_s", "eps_a", "eps_v", "V", "e", "e_inner", "p_kPa", "q_kPa", "sxx_kPa", "syy_kPa",
@@ -41,7 +41,7 @@ class SampleState(AnalysisBase):
     contacts : :class:`~.readers.DumpTable` of the stage's contact dump
     margin : distance (m) of the inner box from every face of the cell (the walls' box in wall
         runs): Z_inner counts the particles whose centre lies in it, e_inner = V_in/Vs,in − 1 with
-        the exact sphere volumes inside it (:mod:`lammps_triax.subvolume`).  0: the whole cell
+        the exact sphere volumes inside it (:mod:`lammps_triax.postprocess.subvolume`).  0: the whole cell
         (history.csv's convention for periodic cells).  Orthogonal cells only; in a periodic cell
         a margin > 0 must be at least the largest radius (no periodic image reaches in).
     walls : :class:`~.walls.WallContacts` of a wall run: the walls' box is then the cell (stresses

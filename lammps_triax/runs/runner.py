@@ -38,14 +38,14 @@ import time
 from pathlib import Path
 from typing import Optional
 
-from .. import __version__
-from .._mpi import mpi_rank_size
-from ..io import atomic_write_bytes, atomic_write_json, atomic_write_text, read_json
-from ..specs import RunSpec
-from .driver import LammpsSession, RunFailed
-from .executor import ENV_WORKER
-from .plan import RunPlan, build_plan, cloud_data_text, prep_friction, write_cloud_data
-from .signals import Terminated, sigterm_deferred  # Terminated: part of this module's API
+from lammps_triax._version import __version__
+from lammps_triax.lammps.mpi import mpi_rank_size
+from lammps_triax.io import atomic_write_bytes, atomic_write_json, atomic_write_text, read_json
+from lammps_triax.model.specs import RunSpec
+from lammps_triax.lammps.driver import LammpsSession, RunFailed
+from lammps_triax.workflows.executor import ENV_WORKER
+from lammps_triax.lammps.plan import RunPlan, build_plan, cloud_data_text, prep_friction, write_cloud_data
+from lammps_triax.lammps.signals import Terminated, sigterm_deferred  # Terminated: part of this module's API
 
 #: files a run writes (removed by a forced restart of the run; anything else in the folder is kept)
 RUN_FILES = ("run.json", "history.csv", "input.lmp", "cloud.data", "log.lammps", "cycles.csv")
@@ -419,7 +419,7 @@ def _commands(text: str) -> list[str]:
 
 def _first_stage_text(plan: RunPlan) -> list:
     """What LAMMPS executes up to the end of stage 1 and its restart, apart from the chunk loop."""
-    from .render import render_after_chunk, render_save_stage, render_setup, render_stage_begin, render_stage_end
+    from lammps_triax.lammps.render import render_after_chunk, render_save_stage, render_setup, render_stage_begin, render_stage_end
     ctx = plan.context()
     st = plan.stages[0]
     return [_commands(render_setup(plan, ctx)), _commands(render_stage_begin(st, ctx)),
@@ -443,7 +443,7 @@ def first_stage_source(plan: RunPlan, source) -> tuple[Optional[dict], str]:
     tests/test_resume.py), so :func:`run_spec` may start from it.  A source of several stages
     must have recorded the sizes of its files at the end of stage 1 (run.json's
     ``stage1_sizes``): what is copied of it is what a run of stage 1 alone would have written."""
-    from ..specs import run_spec_from_dict
+    from lammps_triax.model.specs import run_spec_from_dict
     source = Path(source)
     import warnings
     try:
@@ -658,7 +658,7 @@ def continue_from_restart(session: LammpsSession, restart: str, after_stage: int
     this LAMMPS build restores ``pair granular`` with a zero neighbour cutoff, and contacts would
     silently vanish (tests/test_restart_history.py pins both the trap and the cure).
     """
-    from .render import render_setup
+    from lammps_triax.lammps.render import render_setup
     session.ctx["restart_file"] = restart
     session.ctx["friction_prep"] = _friction_after(session.plan, after_stage)
     head = f"# ---- {note or 'continue'}: from {restart} ----\n"
@@ -688,7 +688,7 @@ def _clean(folder: Path) -> None:
 
 def summarise(folder: Path, record: dict) -> dict:
     """Headline numbers of a finished run (from history.csv and the stage records)."""
-    from ..history import read_history
+    from lammps_triax.postprocess.history import read_history
     out: dict = {}
     st = {s["label"]: s for s in record.get("stages", [])}
     for prep in ("equilibrate", "compress"):
@@ -707,8 +707,8 @@ def summarise(folder: Path, record: dict) -> dict:
                           "eps_a_end": float(sh.eps_a.iloc[-1]), "eps_v_end": float(sh.eps_v.iloc[-1]),
                           "p_end_kPa": float(sh.p_kPa.iloc[-1]), "q_end_kPa": float(sh.q_kPa.iloc[-1]),
                           "I_max": float(sh.I.max())}
-    # cyclic and DSS stages: per-cycle table (cycles.csv) and liquefaction (lammps_triax.cyclic)
-    from ..cyclic import summarise_cyclic
+    # cyclic and DSS stages: per-cycle table (cycles.csv) and liquefaction (lammps_triax.postprocess.cyclic)
+    from lammps_triax.postprocess.cyclic import summarise_cyclic
     cyc = summarise_cyclic(folder, record, h)
     if cyc:
         out["cyclic"] = cyc

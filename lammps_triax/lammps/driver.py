@@ -19,10 +19,10 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from .._mpi import lammps_module, mpi_rank_size
-from . import kinematics, signals
-from .plan import STATE_VARS, RunPlan, StagePlan, write_cloud_data
-from .render import render_after_chunk, render_save_stage, render_setup, render_stage_begin, render_stage_end
+from lammps_triax.lammps.mpi import lammps_module, mpi_rank_size
+from lammps_triax.lammps import kinematics, signals
+from lammps_triax.lammps.plan import STATE_VARS, RunPlan, StagePlan, write_cloud_data
+from lammps_triax.lammps.render import render_after_chunk, render_save_stage, render_setup, render_stage_begin, render_stage_end
 
 
 class RunFailed(RuntimeError):

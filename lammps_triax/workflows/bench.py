@@ -31,8 +31,8 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Optional
 
-from .io import atomic_write_json, read_json
-from .specs import Compress, Drained, Equilibrate, Output, RunSpec, Sample
+from lammps_triax.io import atomic_write_json, read_json
+from lammps_triax.model.specs import Compress, Drained, Equilibrate, Output, RunSpec, Sample
 
 
 def _uptime() -> str:
@@ -79,7 +79,7 @@ def _clean_env(env: Optional[dict] = None) -> dict:
 
 def prepare_packing(folder: Path, n: int = 1000, seed: int = 1, mu_prep: float = 0.3) -> RunSpec:
     """A compressed periodic packing at 200 kPa (stage-2 restart in ``folder``)."""
-    from .engine.runner import run_spec
+    from lammps_triax.runs.runner import run_spec
     spec = RunSpec(name="bench", sample=Sample(n=n, seed=seed, mu_prep=mu_prep),
                    stages=(Compress(), Equilibrate()), output=Output(history_every=5000))
     rec = folder / "run.json"
@@ -89,7 +89,7 @@ def prepare_packing(folder: Path, n: int = 1000, seed: int = 1, mu_prep: float =
 
 
 def _shear_spec(spec: RunSpec, steps: int, rate: float = 0.08) -> tuple[RunSpec, float]:
-    from .engine.plan import build_plan
+    from lammps_triax.lammps.plan import build_plan
     plan = build_plan(spec)
     eps = steps * rate * plan.dt
     return replace(spec, stages=(Compress(), Equilibrate(), Drained(rate=rate, eps_a_end=eps))), plan.dt
@@ -98,11 +98,11 @@ def _shear_spec(spec: RunSpec, steps: int, rate: float = 0.08) -> tuple[RunSpec,
 _DRIVER_SCRIPT = r"""
 import json, sys, time
 from pathlib import Path
-from lammps_triax.engine.driver import LammpsSession
-from lammps_triax.engine.plan import build_plan
-from lammps_triax.engine.render import render_setup
-from lammps_triax.specs import RunSpec
-from lammps_triax.specs import run_spec_from_dict
+from lammps_triax.lammps.driver import LammpsSession
+from lammps_triax.lammps.plan import build_plan
+from lammps_triax.lammps.render import render_setup
+from lammps_triax.model.specs import RunSpec
+from lammps_triax.model.specs import run_spec_from_dict
 folder, spec_json, out = sys.argv[1:4]
 spec = run_spec_from_dict(json.loads(Path(spec_json).read_text()))
 plan = build_plan(spec)
@@ -122,8 +122,8 @@ def _deck_for(spec: RunSpec, folder: Path, profile: bool = False) -> Path:
 
     ``profile``: the whole stage as one ``run`` with ``post yes``, so that LAMMPS prints its
     timing breakdown (Pair, Neigh, Comm, Modify, Output, Other) into the log."""
-    from .engine.plan import build_plan
-    from .engine.render import render_deck
+    from lammps_triax.lammps.plan import build_plan
+    from lammps_triax.lammps.render import render_deck
     plan = build_plan(spec)
     plan.stages = plan.stages[2:]
     if profile:
@@ -158,7 +158,7 @@ def _breakdown(log: Path) -> dict:
 
 def profile(workdir: Path, n: int = 1000, steps: int = 20000, rate: float = 0.08) -> dict:
     """Hot spots of the drained shear: LAMMPS' breakdown of the deck, and the driver's Python share."""
-    from ._mpi import lmp_executable, mpi_env
+    from lammps_triax.lammps.mpi import lmp_executable, mpi_env
     workdir.mkdir(parents=True, exist_ok=True)
     spec = prepare_packing(workdir, n)
     shear, _ = _shear_spec(spec, steps, rate)
@@ -181,7 +181,7 @@ def _yade_job(spec: RunSpec, folder: Path, steps: int, dt: float, rate: float) -
     """The same packing (positions, radii, cell) and shear as a YADE job, or None without yade."""
     if not shutil.which("yade"):
         return None
-    from ._mpi import lammps_module
+    from lammps_triax.lammps.mpi import lammps_module
     L = lammps_module().lammps(cmdargs=["-log", "none", "-screen", "none", "-nocite"])
     L.commands_list(["atom_modify map array", f"read_restart {folder / 'stage2_equilibrate.restart'}"])
     x = L.numpy.extract_atom("x")[: L.get_natoms()].copy()   # copies: the views die with L.close()
@@ -205,7 +205,7 @@ def _yade_job(spec: RunSpec, folder: Path, steps: int, dt: float, rate: float) -
 
 
 def per_step(workdir: Path, n: int = 1000, steps: int = 20000, repeats: int = 3, rate: float = 0.08) -> dict:
-    from ._mpi import lmp_executable, mpi_env
+    from lammps_triax.lammps.mpi import lmp_executable, mpi_env
     workdir.mkdir(parents=True, exist_ok=True)
     spec = prepare_packing(workdir, n)
     shear, dt = _shear_spec(spec, steps, rate)
@@ -213,7 +213,7 @@ def per_step(workdir: Path, n: int = 1000, steps: int = 20000, repeats: int = 3,
     (workdir / "driver.py").write_text(_DRIVER_SCRIPT)
     deck = _deck_for(shear, workdir)
     job = _yade_job(shear, workdir, steps, dt, rate)
-    yade_script = Path(__file__).resolve().parent / "yade" / "yade_triax.py"
+    yade_script = Path(__file__).resolve().parents[1] / "yade" / "yade_triax.py"
     times: dict[str, list[float]] = {"driver": [], "deck": [], "yade": []}
     env = mpi_env()
     for _ in range(repeats):
@@ -260,10 +260,10 @@ def _yade_shear_wall(summary: dict) -> float:
 
 _SCALE_SCRIPT = r"""
 import json, resource, sys, time
-from lammps_triax._mpi import lammps_module
-from lammps_triax.engine.plan import build_plan
-from lammps_triax.engine.render import render_setup
-from lammps_triax.specs import run_spec_from_dict
+from lammps_triax.lammps.mpi import lammps_module
+from lammps_triax.lammps.plan import build_plan
+from lammps_triax.lammps.render import render_setup
+from lammps_triax.model.specs import run_spec_from_dict
 from pathlib import Path
 folder, spec_json, k, steps, neigh, out = sys.argv[1:7]
 k, steps = int(k), int(steps)
@@ -305,7 +305,7 @@ def scaling(workdir: Path, reps=(1, 2, 5), steps=(4000, 1000, 200), ranks=(1, 2)
     and as the marginal (RSS − RSS of the smallest N)/(N − smallest N), which leaves out the fixed
     cost of Python, LAMMPS and its libraries.
     """
-    from ._mpi import mpi_env, mpirun_executable
+    from lammps_triax.lammps.mpi import mpi_env, mpirun_executable
     workdir = Path(workdir).resolve()  # the timed processes run in it (absolute paths in their arguments)
     workdir.mkdir(parents=True, exist_ok=True)
     spec = prepare_packing(workdir)
@@ -349,8 +349,8 @@ def sweep_scaling(workdir: Path, workers=(1, 2), n_runs: int = 24) -> dict:
     """Wall time of the same sweep (:func:`sweep_specs`) in this process and on each number of
     local Dask workers, into fresh folders (nothing reused); speed-up and efficiency against one
     worker, and the executor's cost per run (wall × workers − the runs' own time, per run)."""
-    from .engine.executor import Executor
-    from .sweep import run_specs
+    from lammps_triax.workflows.executor import Executor
+    from lammps_triax.workflows.sweep import run_specs
     specs = sweep_specs(n_runs)
     rows = []
     for k in (0, *workers):   # 0: in this process, one run after the other
@@ -440,7 +440,7 @@ def run_bench(out: Path, sections=("per_step", "scaling"), steps: int = 20000, r
                 print(f"time to solution: {g}: {v['complete']} of {v['runs']} runs complete, {v['run_wall_s'] / 60:.1f} "
                       f"worker-min ({v.get('copied', 0)} copied, {v.get('first_stage_from_cache', 0)} started after "
                       "a cached compression)")
-            from .engine.batch import program_paths
+            from lammps_triax.workflows.batch import program_paths
             print(f"time to solution: {len(program_paths(programs))} programs in one command, {r['wall_s'] / 60:.1f} min wall with "
                   f"--jobs {r['jobs']} (exit {r['returncode']})")
         if "sweep_scaling" in sections:
@@ -473,7 +473,7 @@ def _print_per_step(r: dict) -> None:
 
 def check_bench_args(a) -> None:
     """``bench`` counts: positive, before anything runs."""
-    from .validation import SpecError
+    from lammps_triax.model.validation import SpecError
     for key, v in (("--steps", a.steps), ("--repeats", a.repeats), ("--jobs", a.jobs)):
         if v < 1:
             raise SpecError(f"{key} {v}: give at least 1")
@@ -491,7 +491,7 @@ def add_cli(sub) -> None:
                    help="programs (files or folders) for the time-to-solution section, run as one command")
     b.add_argument("--jobs", type=int, default=2,
                    help="workers of the time-to-solution run; the sweep scaling runs on 1 .. JOBS local workers")
-    from .engine.executor import add_scheduler_option
+    from lammps_triax.workflows.executor import add_scheduler_option
     add_scheduler_option(b)
     b.add_argument("--neigh", nargs="+", default=["nsq", "bin"], choices=["nsq", "bin"],
                    help="neighbour-list styles of the scaling section")

@@ -1,4 +1,4 @@
-"""From a :class:`~lammps_triax.specs.RunSpec` to the numbers a LAMMPS input needs.
+"""From a :class:`~lammps_triax.model.specs.RunSpec` to the numbers a LAMMPS input needs.
 
 Everything derived lives here, once: size classes, the particle cloud, the time step, the
 per-type-pair contact coefficients, and per-stage step budgets.  The templates receive
@@ -21,15 +21,15 @@ from typing import Any, Optional
 
 import numpy as np
 
-from .. import __version__
-from ..cloud import random_cloud
-from ..contact import (PairParams, WallParams, all_pairs, critical_time_step, extend_pairs, stiffness_factor,
+from lammps_triax._version import __version__
+from lammps_triax.model.cloud import random_cloud
+from lammps_triax.model.contact import (PairParams, WallParams, all_pairs, critical_time_step, extend_pairs, stiffness_factor,
                        wall_params)
-from ..packing import Packing, read_packing
-from ..psd import SizeClasses, size_classes
-from ..rates import VERIFIED_BY, VERIFIED_I, VERIFIED_KINDS, inertial_number
-from ..specs import RunSpec
-from ..validation import SpecError
+from lammps_triax.model.packing import Packing, read_packing
+from lammps_triax.model.psd import SizeClasses, size_classes
+from lammps_triax.model.rates import VERIFIED_BY, VERIFIED_I, VERIFIED_KINDS, inertial_number
+from lammps_triax.model.specs import RunSpec
+from lammps_triax.model.validation import SpecError
 
 DT_MAX_FACTOR = 0.5
 HISTORY_COLUMNS = ("step", "time_s", "stage", "eps_a", "eps_v", "e", "p_kPa", "q_kPa", "sxx_kPa", "syy_kPa",
@@ -207,7 +207,7 @@ def build_plan(spec: RunSpec) -> RunPlan:
         if s.mu_prep is not None:
             raise SpecError("sample: give mu_prep or a target density (target_e0/target_rd), not both")
         raise SpecError("sample.target_e0/target_rd must be resolved to mu_prep by the calibration "
-                        "(lammps_triax.preparation.resolve_targets) before planning")
+                        "(lammps_triax.workflows.preparation.resolve_targets) before planning")
     msgs: list[str] = []
     packing = read_packing(s.packing, periodic=s.boundary == "periodic") if s.packing is not None else None
     if packing is None:
@@ -374,7 +374,7 @@ def atom_id(k: int) -> int:
 
 def write_cloud_data(path, plan: RunPlan) -> None:
     """LAMMPS data file of the initial cloud (atom_style sphere: id type diameter density x y z)."""
-    from ..io import atomic_write_text
+    from lammps_triax.io import atomic_write_text
     atomic_write_text(path, cloud_data_text(plan))
 
 

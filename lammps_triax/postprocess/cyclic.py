@@ -173,8 +173,8 @@ def analyse_stage(folder, stage_record: dict, stage_plan: dict, history: pd.Data
 
 def summarise_cyclic(folder, record: dict, history: Optional[pd.DataFrame] = None) -> list:
     """Analyse every completed cyclic/DSS stage of a run; writes ``cycles.csv``; returns the summaries."""
-    from .history import read_history
-    from .io import atomic_output
+    from lammps_triax.postprocess.history import read_history
+    from lammps_triax.io import atomic_output
     folder = Path(folder)
     plans = {s["index"]: s for s in record.get("plan", {}).get("stages", [])}
     stages = sorted((s for s in record.get("stages", []) if s.get("complete")), key=lambda s: s["index"])

@@ -24,7 +24,7 @@ from typing import Iterator, Optional
 import numpy as np
 import pandas as pd
 
-from .cell import Cell
+from lammps_triax.postprocess.cell import Cell
 
 #: per-atom columns kept in ``ts.data`` (float64): those MDAnalysis does not parse, and x y z again
 #: because MDAnalysis keeps positions as float32, shifted to the box's lo corner

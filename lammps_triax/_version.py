@@ -1,0 +1,2 @@
+"""The package version (one place; pyproject.toml carries the same string for the build)."""
+__version__ = "0.1.0"
