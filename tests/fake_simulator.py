@@ -1,0 +1,119 @@
+"""A closed-form stand-in for LAMMPS, for testing the diagnosis study's logic in seconds.
+
+:func:`fake_run_specs` has the signature of :func:`lammps_triax.workflows.sweep.run_specs`
+(specs, out folder, jobs) and returns :class:`~lammps_triax.workflows.sweep.SweepResult`
+objects whose histories come from a closed-form model of a granular specimen:
+
+* preparation: e0 between the limit void ratios e_min(p′0), e_max(p′0), rising with μ_prep
+  (e0 = e_min + (e_max − e_min) (μ_prep/0.51)^0.6), plus a seeded specimen scatter;
+* drained shear: q = p′0 M(ε) ε / (ε + ε_r), a hyperbola whose strength M rises with the
+  interparticle friction, the rolling cap η and the density, whose stiffness E0 (ε_r = M p′0/E0)
+  scales with Ec^0.7 and p′0^0.5 (Hertz: p′0^(1/3) more, matched at hertz_p_ref), with a peak
+  that decays with strain; ε_v contracts over ε_r and then dilates at a rate rising with density;
+* undrained shear: the same q, with p′ = p′0 (1 − c ε/(ε + 0.01)) + q/3 (c falls with density);
+* cohesion (surface energy) adds strength at low pressure; the contact dashpot does nothing.
+
+Each specimen (seed, p′0, μ_prep) has its own seeded scatter of e0, stiffness and strength,
+the same for every material (paired seeds, as the DEM specimens of one seed share a packing).
+The prepared void ratio goes into run.json as the first stage's ``e``, as the runner writes it.
+"""
+from __future__ import annotations
+
+import json
+import math
+import zlib
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from lammps_triax.workflows.sweep import SweepResult
+
+MU_LOOSE = 0.51
+
+
+def limits(p0_kPa: float) -> tuple[float, float]:
+    """(e_min, e_max) of the fake material at p′0."""
+    lp = math.log(p0_kPa / 100.0)
+    return 0.55 - 0.012 * lp, 0.78 - 0.02 * lp
+
+
+def _scatter(seed: int, p0_kPa: float, mu_prep: float) -> np.ndarray:
+    key = f"{int(seed)}:{round(p0_kPa, 3)}:{round(mu_prep, 4)}".encode()
+    return np.random.default_rng(zlib.crc32(key)).standard_normal(4)
+
+
+def prepared_e(p0_kPa: float, mu_prep: float, seed: int) -> float:
+    e_min, e_max = limits(p0_kPa)
+    f = (max(mu_prep, 0.0) / MU_LOOSE) ** 0.6
+    return float(e_min + (e_max - e_min) * f + 0.003 * _scatter(seed, p0_kPa, mu_prep)[0])
+
+
+def shear_curve(spec, kind: str, eps_end: float, n: int = 161) -> pd.DataFrame:
+    """The shear stage's rows (strains from 0) of the fake model for ``spec``."""
+    m, s = spec.material, spec.sample
+    p0 = s.p0 / 1e3
+    mu_prep = s.mu_prep if s.mu_prep is not None else m.friction
+    z = _scatter(s.seed, p0, mu_prep)
+    e0 = prepared_e(p0, mu_prep, s.seed)
+    e_min, e_max = limits(p0)
+    D = (e_max - e0) / (e_max - e_min)
+    Mcs = 0.75 + 0.9 * m.friction + 0.12 * m.eta
+    dM = 0.45 * max(D, 0.0) + 0.1 * m.eta
+    coh = 2.0 * m.surface_energy / p0                        # adhesion: relatively stronger at low p′0
+    E0 = 120e3 * (m.Ec / 200e6) ** 0.7 * (p0 / 100.0) ** 0.5 * (1 + 0.6 * D)     # kPa
+    if m.normal_model == "hertz":
+        E0 *= (p0 * 1e3 / m.hertz_p_ref) ** (1 / 3)
+    E0 *= 1 + 0.03 * z[1]
+    Mcs *= 1 + 0.01 * z[2]
+    ea = np.linspace(0.0, eps_end, n)
+    M = Mcs + coh + dM * np.exp(-ea / 0.03)
+    eps_r = (Mcs + coh + dM) * p0 / E0
+    q = p0 * M * ea / (ea + eps_r)
+    if kind == "drained":
+        rate_dil = 0.15 + 0.9 * D + 0.4 * (m.friction - 0.34) + 0.01 * z[3]
+        ev = 0.8 * eps_r * (1 - np.exp(-ea / eps_r)) * (1.2 - D) - rate_dil * np.maximum(ea - eps_r, 0) ** 1.2 * 3
+        p = p0 + q / 3.0
+    else:
+        c = (0.5 - 0.4 * D) * (1 + 0.02 * z[3])
+        ev = np.zeros(n)
+        q = q * (1 - c * 0.5)
+        p = p0 * (1 - c * ea / (ea + 0.01)) + q / 3.0
+    e = e0 - (1 + e0) * ev
+    return pd.DataFrame({"eps_a": ea, "eps_v": ev, "q_kPa": q, "p_kPa": p, "e": e}), e0
+
+
+def history(spec) -> tuple[pd.DataFrame, float]:
+    s = spec.sample
+    p0 = s.p0 / 1e3
+    mu_prep = s.mu_prep if s.mu_prep is not None else spec.material.friction
+    e0 = prepared_e(p0, mu_prep, s.seed)
+    rows = []
+    step = 0
+    for k in range(5):                     # compress: the void ratio falls to e0
+        rows.append({"stage": "compress", "step": step, "eps_a": 0.0, "eps_v": 0.0, "q_kPa": 0.0,
+                     "p_kPa": p0 * (k + 1) / 5, "e": e0 + 0.05 * (4 - k) / 4})
+        step += 10
+    rows.append({"stage": "equilibrate", "step": step, "eps_a": 0.0, "eps_v": 0.0, "q_kPa": 0.0, "p_kPa": p0, "e": e0})
+    step += 10
+    df = pd.DataFrame(rows)
+    shear = next((st for st in spec.stages if st.kind in ("drained", "undrained")), None)
+    if shear is not None:
+        c, _ = shear_curve(spec, shear.kind, shear.eps_a_end)
+        c["stage"] = shear.kind
+        c["step"] = step + 10 * np.arange(len(c))
+        df = pd.concat([df, c[["stage", "step", "eps_a", "eps_v", "q_kPa", "p_kPa", "e"]]], ignore_index=True)
+    return df, e0
+
+
+def fake_run_specs(specs, out, jobs: int = 2, **_):
+    """The fake simulator: one SweepResult per spec (run.json written, the history in memory)."""
+    out = Path(out)
+    res = []
+    for spec in specs:
+        folder = out / spec.name
+        folder.mkdir(parents=True, exist_ok=True)
+        h, e0 = history(spec)
+        (folder / "run.json").write_text(json.dumps({"status": "complete", "stages": [{"e": e0}]}))
+        res.append(SweepResult(spec, folder, "complete", 0.0, "", h))
+    return res
