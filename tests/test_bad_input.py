@@ -208,7 +208,8 @@ def test_tests_csv_without_csv_column(measured):
 @failure_mode("measured data: non-numeric cells and NaN rows in a curve",
               "a warning naming the rows; they are dropped, and the diagnosis report lists them under 'Left out'")
 def test_non_numeric_rows_are_dropped_and_reported(measured):
-    from lammps_triax.discrepancy.pipeline import Study, baseline_spec
+    from lammps_triax.discrepancy.design import baseline_spec
+    from lammps_triax.discrepancy.study import Study
     from lammps_triax.lab.kfsdb import LabDatabase
     from conftest import ROOT
     f = measured / "TMD" / "TMD1.csv"

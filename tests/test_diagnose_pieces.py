@@ -4,14 +4,17 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
-from types import SimpleNamespace
 
 import numpy as np
 import pandas as pd
 import pytest
 
-from lammps_triax.discrepancy.pipeline import (DensityLookup, PlannedTest, curve_features, mean_curve, model_error,
-                                               noise_table, rank_feature_names, strain_points, target_rd)
+from lammps_triax.discrepancy.curves import curve_features, mean_curve, model_error, rank_feature_names, strain_points
+from lammps_triax.discrepancy.design import PlannedTest
+from lammps_triax.discrepancy.matching import DensityLookup
+from lammps_triax.discrepancy.measured import target_rd
+from lammps_triax.discrepancy.noise import noise_table
+from lammps_triax.discrepancy.runtable import Run, RunTable
 from lammps_triax.discrepancy.synthetic import Noise, SyntheticTest, with_noise, write_measured
 from lammps_triax.lab.kfsdb import LabDatabase
 
@@ -77,11 +80,12 @@ def test_noise_pooling():
     vals = {"A": ([10.0, 12.0, 11.0, 13.0], 0.5), "B": ([20.0, 22.0, 26.0, 24.0], 0.55),
             "C": ([30.0, 33.0, 36.0, 31.0], 0.9), "D": ([40.0, 50.0, 45.0, 47.0], 0.92),
             "E": ([5.0, 6.0, 5.5], 0.2)}
-    feats = {("base", tid, s): {"E01_MPa": x} for tid, (v, _) in vals.items() for s, x in enumerate(v, start=1)}
+    runs = RunTable()
+    for tid, (v, _) in vals.items():
+        for s, x in enumerate(v, start=1):
+            runs.add(Run("base", tid, s, None, None, None, float("nan"), {"E01_MPa": x}))
     tests = [PlannedTest(tid, "drained", 100.0, 0.7, rd, 0.004) for tid, (_, rd) in vals.items()]   # no strain points
-    study = SimpleNamespace(tests=tests, feat=feats, by_kind=lambda tid: "drained",
-                            seeds_of=lambda tag, tid: [s for s in (1, 2, 3, 4) if (tag, tid, s) in feats])
-    nt = noise_table(study)
+    nt = noise_table(tests, runs, seeds=(1, 2, 3, 4))
 
     def c(ids):
         w = [(len(vals[i][0]) - 1, np.var(vals[i][0], ddof=1) / np.mean(vals[i][0]) ** 2) for i in ids]

@@ -26,7 +26,8 @@ import numpy as np
 import pytest
 
 from lammps_triax.discrepancy import mechanisms as M
-from lammps_triax.discrepancy.pipeline import Options, run_study
+from lammps_triax.discrepancy.options import Options
+from lammps_triax.discrepancy.study import run_study
 from lammps_triax.discrepancy.ranking import rank_mechanisms
 from lammps_triax.discrepancy.synthetic import Noise, TestDef, generate, write_measured
 from lammps_triax.model.specs import Compress, Drained, Equilibrate, Output, RunSpec, Sample
@@ -238,7 +239,7 @@ def test_constant_answer_is_rejected(cases):
         for hidden, (_, study) in computed.items():
             honest = study.ranking
             try:
-                r = study.name_cause(ranker)
+                r = study.rank(ranker)
             finally:
                 study.ranking = honest
             mutated = dict(study.res, cause=r.winner,

@@ -317,9 +317,12 @@ def test_unreachable_amplitude_is_a_failed_leg_not_liquefaction(tmp_path):
 def test_a_diagnosis_leaves_out_a_test_whose_runs_failed(tmp_path):
     import numpy as np
     import pandas as pd
-    from lammps_triax.discrepancy.pipeline import Options, Study, baseline_spec, curve_features
+    from lammps_triax.discrepancy.design import baseline_spec
+    from lammps_triax.discrepancy.options import Options
+    from lammps_triax.discrepancy.study import Study
     from lammps_triax.discrepancy.synthetic import SyntheticTest, write_measured
     from lammps_triax.lab.kfsdb import LabDatabase
+    from lammps_triax.workflows.sweep import SweepResult
     from conftest import ROOT
     ea = np.linspace(0, 0.05, 51)
     tests = []
@@ -331,22 +334,27 @@ def test_a_diagnosis_leaves_out_a_test_whose_runs_failed(tmp_path):
     db = LabDatabase(write_measured(tmp_path / "m", tests))
     lab = [db.load(t.id) for t in tests]
     logged = []
+
+    def simulate(specs, out, jobs):   # every run of TMU1 trips the overlap guard; the others give seed-scattered curves
+        res = []
+        for spec in specs:
+            folder = out / f"{spec.name}-0123"
+            if spec.compare_with == "TMU1":
+                res.append(SweepResult(spec, folder, "failed", error="stage 3 (undrained) failed at step 9000: largest "
+                                       "overlap is 0.152 of the smaller radius of its contact"))
+                continue
+            c = db.load(spec.compare_with).curve
+            h = pd.concat([pd.DataFrame({"stage": ["compress"], "eps_a": [0.0], "eps_v": [0.0], "q_kPa": [0.0],
+                                         "p_kPa": [c.p_kPa.iloc[0]], "e": [0.7]}),
+                           c.assign(stage=spec.stages[-1].kind, q_kPa=c.q_kPa * (1 + 0.01 * spec.sample.seed))],
+                          ignore_index=True)
+            res.append(SweepResult(spec, folder, "complete", _history=h))
+        return res
     study = Study(lab, baseline_spec(ROOT / "programs/diagnose/kfs_thesis.toml")[0], tmp_path / "out",
-                  Options(calibrate=["TMD1"], seeds=(1, 2, 3)), log=logged.append)
+                  Options(calibrate=["TMD1"], seeds=(1, 2, 3)), log=logged.append, simulate=simulate)
     for t in study.tests:
         t.mu_prep = 0.1
-
-    def simulate(jobs):     # every run of TMU1 trips the overlap guard; the others give seed-scattered curves
-        for tag, t, seed, spec in jobs:
-            if t.id == "TMU1":
-                study.failures.append(f"{spec.name}-0123: stage 3 (undrained) failed at step 9000: largest overlap "
-                                      "is 0.152 of the smaller radius of its contact")
-                continue
-            c = t.lab.curve.assign(q_kPa=t.lab.curve.q_kPa * (1 + 0.01 * seed))
-            study.sim[(tag, t.id, seed)] = c
-            study.feat[(tag, t.id, seed)] = curve_features(c, t.kind, t.eps_end)
-    study.simulate = simulate
-    study.compare()
+    study.baseline()
     assert [t.id for t in study.tests] == ["TMD1", "TMD2"]
     assert study.dropped == ["TMU1: left out, 0 of 3 baseline runs completed (TMU1_base_s1-0123: stage 3 (undrained) "
                              "failed at step 9000: largest overlap is 0.152 of the smaller radius of its contact; "
@@ -359,7 +367,7 @@ def test_a_diagnosis_leaves_out_a_test_whose_runs_failed(tmp_path):
 def test_features_no_signature_covers_are_left_out_for_every_candidate():
     import numpy as np
     import pandas as pd
-    from lammps_triax.discrepancy.pipeline import drop_unsigned_features
+    from lammps_triax.discrepancy.discrepancies import drop_unsigned_features
     d = pd.Series({"A:q": 2.0, "A:E": -1.0, "B:q": 3.0, "B:E": np.nan})
     sig = {"mu": pd.Series({"A:q": 1.0, "A:E": 0.5, "B:q": np.nan, "B:E": np.nan}),
            "Ec": pd.Series({"A:q": 0.1, "A:E": 2.0, "B:q": np.nan, "B:E": 1.0})}

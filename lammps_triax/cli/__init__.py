@@ -93,7 +93,7 @@ def _extensions():
     out = []
     for mod, fn in (("lammps_triax.runs.export", "add_cli"), ("lammps_triax.workflows.preparation", "add_cli"),
                     ("lammps_triax.yade.harness", "add_cli"), ("lammps_triax.workflows.bench", "add_cli"),
-                    ("lammps_triax.discrepancy.pipeline", "add_cli"), ("lammps_triax.report", "add_cli")):
+                    ("lammps_triax.cli.diagnose", "register"), ("lammps_triax.report", "add_cli")):
         try:
             out.append(getattr(importlib.import_module(mod), fn))
         except (ImportError, AttributeError):

@@ -14,6 +14,7 @@ from typing import Sequence
 
 import numpy as np
 
+from lammps_triax.discrepancy.measured import load_measured, target_rd
 from lammps_triax.model.validation import SpecError
 
 
@@ -66,7 +67,6 @@ def check_mu_grid(grid) -> None:
 def check_tests(tests, options) -> None:
     """The selected measured tests: triaxial compression, the density the matching needs, and the
     calibration subset among them with at least one test left out for the held-out gain."""
-    from lammps_triax.discrepancy.pipeline import target_rd
     if not tests:
         raise SpecError("no measured test to diagnose (the folder holds no triaxial compression test)")
     for t in tests:
@@ -94,7 +94,6 @@ def check_tests(tests, options) -> None:
 def load_tests(measured, ids):
     """The measured tests of a folder (tidy tests.csv or .dat files), with one-line errors."""
     from lammps_triax.lab.kfsdb import LabDatabase, LabDataError, LabDataMissing
-    from lammps_triax.discrepancy.pipeline import load_measured
     path = Path(measured)
     if not path.exists():
         raise SpecError(f"measured data folder not found: {path}")
@@ -117,8 +116,6 @@ def load_tests(measured, ids):
         return load_measured(path, ids)
     except (LabDataError, LabDataMissing) as exc:
         raise SpecError(str(exc)) from None
-    except KeyError as exc:
-        raise SpecError(str(exc.args[0]) if exc.args else str(exc)) from None
 
 
 def validate_options(measured, baseline, out, options) -> list:

@@ -15,6 +15,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from lammps_triax.discrepancy.curves import mean_curve
+from lammps_triax.discrepancy.design import PlannedTest, Simulate, spec_for_test, sweep_simulate
+from lammps_triax.discrepancy.features import curve_from_history
+from lammps_triax.discrepancy.matching import density_lookups, prepared_void_ratio
+from lammps_triax.model.constants import LIMIT_P_KPA, MU_DENSE, MU_LOOSE
+
 #: back pressure written into the synthetic undrained files (kPa), as in TMU1–12
 BACK_PRESSURE_KPA = 200.0
 
@@ -114,32 +120,32 @@ class TestDef:
 
 
 def generate(model, defs, out, rate: float, rng: np.random.Generator, noise: Noise = Noise(),
-             limit_mus=(0.0, 0.51), limit_seeds=(1,), jobs: int = 2, runs_dir=None,
-             limit_p_kPa: float = 100.0) -> list[SyntheticTest]:
+             limit_mus=(MU_DENSE, MU_LOOSE), limit_seeds=(1,), jobs: int = 2, runs_dir=None,
+             limit_p_kPa: float = LIMIT_P_KPA, simulate: Simulate = sweep_simulate) -> list[SyntheticTest]:
     """Simulate every test with ``model`` (a RunSpec: the "true" material) and add measurement noise.
 
-    A test is the mean curve of its specimens (:func:`~.pipeline.mean_curve`): a lab specimen
+    A test is the mean curve of its specimens (:func:`~.curves.mean_curve`): a lab specimen
     holds far more grains than a DEM sample, so its response scatters less than one DEM
     specimen's; several DEM specimens stand in for it.  Its relative density is taken against
     the model's *own* limit void ratios (as a lab reports RD against its sand's limits):
-    compressions at μ_prep = ``limit_mus`` at ``limit_p_kPa``.  Runs go to ``runs_dir`` (default OUT/runs)."""
+    compressions at μ_prep = ``limit_mus`` at ``limit_p_kPa``.  Runs go through ``simulate`` (default:
+    LAMMPS) to ``runs_dir`` (default OUT/runs)."""
     from lammps_triax.workflows.executor import using
     with using(jobs):   # one cluster for the limits and the tests
-        return _generate(model, defs, out, rate, rng, noise, limit_mus, limit_seeds, jobs, runs_dir, limit_p_kPa)
+        return _generate(model, defs, out, rate, rng, noise, limit_mus, limit_seeds, jobs, runs_dir, limit_p_kPa,
+                         simulate)
 
 
-def _generate(model, defs, out, rate, rng, noise, limit_mus, limit_seeds, jobs, runs_dir, limit_p_kPa):
-    from lammps_triax.discrepancy.features import curve_from_history
-    from lammps_triax.discrepancy.pipeline import PlannedTest, density_lookups, mean_curve, prepared_void_ratio, spec_for_test
-    from lammps_triax.workflows.sweep import run_specs
+def _generate(model, defs, out, rate, rng, noise, limit_mus, limit_seeds, jobs, runs_dir, limit_p_kPa, simulate):
     out = Path(out)
     runs = Path(runs_dir) if runs_dir else out / "runs"
-    limits = density_lookups(model, [limit_p_kPa], limit_mus, limit_seeds, runs / "matching", jobs, limit_p_kPa)
+    limits = density_lookups(model, [limit_p_kPa], limit_mus, limit_seeds, runs / "matching", jobs, limit_p_kPa,
+                             simulate=simulate)
     lim = limits[limit_p_kPa]
     jobs_ = [(d, s, spec_for_test(model, PlannedTest(d.id, d.kind, d.p0_kPa, float("nan"), float("nan"), d.eps_end,
                                                 mu_prep=d.mu_prep), s, rate, tag="measured"))
              for d in defs for s in d.seeds]
-    res = run_specs([j[2] for j in jobs_], runs, jobs=jobs)
+    res = simulate([j[2] for j in jobs_], runs, jobs)
     curves: dict[str, list] = {}
     e_prep: dict[str, list] = {}
     for (d, s, _), r in zip(jobs_, res):

@@ -1,0 +1,73 @@
+"""``lammps-triax diagnose`` and ``lammps-triax mechanisms``: the sub-commands of the discrepancy
+study (:mod:`lammps_triax.discrepancy.study`).  Defaults come from
+:class:`~lammps_triax.discrepancy.options.Options`, never typed here again."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+
+def _diagnose(args) -> int:
+    from lammps_triax.discrepancy.options import Options
+    from lammps_triax.discrepancy.study import diagnose
+    opts = Options(tests=args.tests, calibrate=args.calibrate, seeds=tuple(args.seeds),
+                   signature_seeds=tuple(args.signature_seeds) if args.signature_seeds else None,
+                   calibration_seeds=tuple(args.calibration_seeds) if args.calibration_seeds else None,
+                   max_strain=args.max_strain, rate=args.rate, matching=args.matching, density=args.density,
+                   mu_grid=tuple(args.mu_grid), mu_resolution=args.mu_resolution, limit_p_kPa=args.limit_p,
+                   matching_seeds=tuple(args.matching_seeds) if args.matching_seeds else None,
+                   mechanisms=args.mechanisms, maxiter=args.maxiter, jobs=args.jobs, scheduler=args.scheduler,
+                   p_ref=args.p_ref * 1e3 if args.p_ref else None, measured_scatter=args.measured_scatter,
+                   runs_dir=str(args.runs_dir) if args.runs_dir else None, figures=not args.no_figures)
+    res = diagnose(args.measured_dir, args.baseline, args.out, opts)
+    gain = f"{100 * res['gain']:.0f} %" if res["gain"] is not None else "–"
+    print(f"cause: {res['cause']}; held-out gain: {gain}; see {args.out / 'report.md'}")
+    return 0
+
+
+def _mechanisms(args) -> int:
+    from lammps_triax.discrepancy.mechanisms import MECHANISMS, library_table
+    if args.json:
+        print(json.dumps([m.describe() for m in MECHANISMS.values()], indent=1))
+    else:
+        print(library_table())
+    return 0
+
+
+def register(sub) -> None:
+    """Add the ``diagnose`` and ``mechanisms`` sub-commands to ``sub`` (argparse sub-parsers)."""
+    from lammps_triax.discrepancy.mechanisms import runnable
+    from lammps_triax.discrepancy.options import default
+    from lammps_triax.workflows.executor import add_scheduler_option
+    d = sub.add_parser("diagnose", help="compare with measured tests, name the cause, extend, calibrate, measure the gain")
+    d.add_argument("measured_dir", type=Path, help="tidy KFS-layout folder (tests.csv) or folder of .dat files")
+    d.add_argument("--baseline", type=Path, required=True, help="program (TOML) of the baseline model")
+    d.add_argument("--out", type=Path, required=True, help="output folder (diagnosis.json, report.md, runs/)")
+    d.add_argument("--tests", nargs="*", help="test ids (default: every triaxial compression test)")
+    d.add_argument("--calibrate", nargs="*", help="calibration test ids (default: drained tests nearest 200 kPa)")
+    d.add_argument("--seeds", nargs="*", type=int, default=list(default("seeds")))
+    d.add_argument("--max-strain", type=float, default=default("max_strain"), help="shear no further than this (fraction)")
+    d.add_argument("--rate", type=float, default=default("rate"), help="shearing strain rate (1/s; default: the program's)")
+    d.add_argument("--matching", choices=["relative_density", "void_ratio"], default=default("matching"))
+    d.add_argument("--mechanisms", nargs="*", help=f"candidates (default: {' '.join(runnable())})")
+    d.add_argument("--maxiter", type=int, default=default("maxiter"), help="optimiser evaluations")
+    d.add_argument("--p-ref", type=float, default=None, help="kPa, Hertz switch-on pressure (default: geometric mean p′0)")
+    d.add_argument("--jobs", type=int, default=default("jobs"), help="simulations in parallel (local Dask worker processes)")
+    add_scheduler_option(d)
+    d.add_argument("--signature-seeds", nargs="*", type=int, help="seeds of the signature sweeps (default: first two)")
+    d.add_argument("--calibration-seeds", nargs="*", type=int, help="seeds of the calibration (default: first two)")
+    d.add_argument("--density", choices=["lookup", "per_specimen"], default=default("density"),
+                   help="lookup: e0(mu_prep) per p'0, seed mean; per_specimen: lammps_triax.workflows.preparation per seed")
+    d.add_argument("--mu-grid", nargs="*", type=float, default=list(default("mu_grid")),
+                   help="preparation frictions of the density lookup (first and last: the limit void ratios)")
+    d.add_argument("--mu-resolution", type=float, default=default("mu_resolution"))
+    d.add_argument("--matching-seeds", nargs="*", type=int, help="seeds of the density lookup (default: all seeds)")
+    d.add_argument("--limit-p", type=float, default=default("limit_p_kPa"), help="kPa, pressure of the DEM limit void ratios")
+    d.add_argument("--measured-scatter", type=float, default=default("measured_scatter"),
+                   help="specimen scatter of the measured data relative to one DEM seed's (default 1)")
+    d.add_argument("--runs-dir", type=Path, default=None, help="folder of the run folders (default OUT/runs)")
+    d.add_argument("--no-figures", action="store_true")
+    d.set_defaults(func=_diagnose)
+    m = sub.add_parser("mechanisms", help="list the candidate mechanisms of the diagnosis")
+    m.add_argument("--json", action="store_true")
+    m.set_defaults(func=_mechanisms)

@@ -1,0 +1,230 @@
+"""The outputs of a diagnosis: the diagnosis dict (diagnosis.json), the figures and report.md,
+each file written atomically (:mod:`lammps_triax.io`)."""
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from lammps_triax.discrepancy.mechanisms import get
+from lammps_triax.io import atomic_output, atomic_write_text
+
+
+def _json(x):
+    """x with numpy scalars and arrays as Python ones and non-finite floats as None."""
+    if isinstance(x, dict):
+        return {str(k): _json(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json(v) for v in x]
+    if isinstance(x, (np.floating, float)):
+        return None if not np.isfinite(x) else float(x)
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, np.ndarray):
+        return _json(x.tolist())
+    return x
+
+
+def diagnosis(study) -> dict:
+    """The diagnosis dict of a study (what OUT/diagnosis.json holds; JSON-ready)."""
+    r = study.ranking
+    rank = None
+    if r is not None:
+        rank = {"decision": r.decision, "winner": r.winner, "runner_up": r.runner_up, "best": r.best,
+                "significant": r.significant, "explained": r.explained, "ambiguous": r.ambiguous,
+                "chi2_total": r.chi2_total, "n_features": r.n_features, "p_noise": r.p_noise,
+                "scores": r.scores,
+                "fits": [{"name": f.name, "score": f.score, "delta_theta": f.delta_theta, "se": f.delta_theta_se,
+                          "chi2_residual": f.chi2_residual, "p_value": f.p_value, "significant": f.significant}
+                         for f in r.fits],
+                "dropped_features": r.dropped_features, "signature_steps": study.sig_steps,
+                "density_nuisance": study.density_nuisance,
+                "excluded_candidates": study.excluded}
+    cal = study.calibration
+    g = study.gain
+    disc = study.discrepancies() if study.noise is not None else pd.DataFrame()
+    return _json({
+        "matching": {"method": study.options.matching, "mu_grid": list(study.options.mu_grid),
+                     "mu_resolution": study.options.mu_resolution,
+                     "limit_p_kPa": study.options.limit_p_kPa,
+                     "limits": {f"{p:g}": {"e_min": lk.e_min, "e_max": lk.e_max, "mu": lk.mu, "e": lk.e}
+                                for p, lk in study.lookups.items()}},
+        "tests": [t.record() for t in study.tests],
+        "calibration_tests": [t.id for t in study.tests if t.role == "calibration"],
+        "held_out_tests": [t.id for t in study.tests if t.role == "held-out"],
+        "baseline": {"material": dataclasses.asdict(study.base.material), "n": study.base.sample.n,
+                     "rates": study.rate, "seeds": list(study.options.seeds)},
+        "reference_pressure_kPa": study.ctx.p_ref / 1e3,
+        "errors_baseline": {t.id: dict(zip(("error", "se"), study.error("base", t)), seeds=study.errors("base", t))
+                            for t in study.tests} if study.noise is not None else {},
+        "discrepancies": disc.head(60).to_dict("records") if len(disc) else [],
+        "ranking": rank,
+        "cause": r.winner if r is not None else None,
+        "fitted_parameters": cal["fitted"] if cal else None,
+        "calibration": cal,
+        "error_before": g["error_before"] if g else None,
+        "error_after": g["error_after"] if g else None,
+        "gain": g["gain"] if g else None,
+        "held_out": g,
+        "options": dataclasses.asdict(study.options),
+        "failures": study.failures,
+        "dropped": study.dropped,
+        "timings_s": study.timings,
+    })
+
+
+# ============================================================================ figures and report
+def write_figures(study, folder: Path) -> list[Path]:
+    """Overlays of every test, the discrepancies, the ranking, the calibration and the gain (PNG, each written atomically)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+
+    def save(fig, name: str) -> None:
+        fig.tight_layout()
+        with atomic_output(folder / name) as tmp:
+            fig.savefig(tmp, dpi=90)
+        plt.close(fig)
+        paths.append(folder / name)
+
+    has_after = bool(study.table.rows("after"))
+    cal_tag = study.calibration["best_tag"] if study.calibration else None
+    for t in study.tests:
+        fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+        lab = t.lab.curve[t.lab.curve["eps_a"] <= t.eps_end * 1.0001]
+        xs = [("eps_a", "q_kPa"), ("eps_a", "eps_v")] if t.kind == "drained" else [("eps_a", "q_kPa"), ("p_kPa", "q_kPa")]
+        for ax, (x, y) in zip(axes, xs):
+            sx = 100.0 if x == "eps_a" else 1.0
+            sy = 100.0 if y == "eps_v" else 1.0
+            ax.plot(lab[x] * sx, lab[y] * sy, "k-", lw=2, label="measured")
+            for i, s in enumerate(study.seeds_of("base", t.id)):
+                c = study.table["base", t.id, s].curve
+                ax.plot(c[x] * sx, c[y] * sy, color="tab:blue", lw=1, alpha=0.7, label="baseline (seeds)" if i == 0 else None)
+            for tag, color, lbl in (("after", "tab:red", "calibrated (seeds)"), (cal_tag, "tab:red", "calibrated (seeds)")):
+                if tag is None:
+                    continue
+                seeds = study.seeds_of(tag, t.id)
+                for i, s in enumerate(seeds):
+                    c = study.table[tag, t.id, s].curve
+                    ax.plot(c[x] * sx, c[y] * sy, color=color, lw=1, alpha=0.8, label=lbl if i == 0 else None)
+                if seeds:
+                    break
+            ax.set_xlabel({"eps_a": "axial strain ε_a (%)", "p_kPa": "p′ (kPa)"}[x])
+            ax.set_ylabel({"q_kPa": "q (kPa)", "eps_v": "volumetric strain ε_v (%)"}[y])
+            ax.grid(alpha=0.3)
+        axes[0].legend(fontsize=8)
+        fig.suptitle(f"{t.id}: {t.kind}, p′0 = {t.p0_kPa:g} kPa, RD = {t.rd:.2f} ({t.role})")
+        save(fig, f"overlay_{t.id}.png")
+    disc = study.discrepancies()
+    top = disc.dropna(subset=["z"]).head(15)
+    if len(top):
+        fig, ax = plt.subplots(figsize=(8, 5))
+        ax.barh([f"{a}: {b}" for a, b in zip(top["test"], top["feature"])][::-1], top["z"].to_numpy()[::-1], color="tab:purple")
+        ax.set_xlabel("discrepancy (measured − simulated) / seed scatter")
+        ax.grid(alpha=0.3)
+        save(fig, "discrepancies.png")
+    if study.ranking is not None:
+        fig, ax = plt.subplots(figsize=(7, 3.5))
+        names = list(study.ranking.scores)
+        ax.bar(names, [100 * study.ranking.scores[n] for n in names],
+               color=["tab:green" if n == study.ranking.winner else "tab:gray" for n in names])
+        ax.set_ylabel("explained fraction (%)")
+        ax.tick_params(axis="x", rotation=30)
+        ax.set_title(study.ranking.winner or "no mechanism named")
+        save(fig, "ranking.png")
+    if study.calibration:
+        ev = study.calibration["evaluations"]
+        pname = study.calibration["parameters"][0]
+        fig, ax = plt.subplots(figsize=(5, 3.5))
+        ax.plot([e["values"][pname] for e in ev], [e["objective"] for e in ev], "o")
+        ax.set_xlabel(pname)
+        ax.set_ylabel("mean curve error (calibration tests)")
+        if get(study.calibration["mechanism"]).param(pname).log:
+            ax.set_xscale("log")
+        ax.grid(alpha=0.3)
+        save(fig, "calibration.png")
+    if has_after and study.gain:
+        per = study.gain["per_test"]
+        fig, ax = plt.subplots(figsize=(7, 3.5))
+        ids = list(per)
+        x = np.arange(len(ids))
+        ax.bar(x - 0.2, [per[i]["error_before"] for i in ids], 0.4,
+               yerr=[np.nan_to_num(per[i]["error_before_se"]) for i in ids], label="baseline")
+        ax.bar(x + 0.2, [per[i]["error_after"] for i in ids], 0.4,
+               yerr=[np.nan_to_num(per[i]["error_after_se"]) for i in ids], label="calibrated")
+        ax.set_xticks(x, ids, rotation=30)
+        ax.set_ylabel("curve error (NRMSE)")
+        ax.legend()
+        save(fig, "gain.png")
+    return paths
+
+
+def _fmt(v, nd=3) -> str:
+    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+        return "–"
+    if isinstance(v, float):
+        return f"{v:.{nd}g}"
+    return str(v)
+
+
+def write_report(study, res: dict, path: Path, figs: Sequence[Path]) -> None:
+    """report.md of a study (written atomically)."""
+    L = ["# Diagnosis: measured vs simulated", ""]
+    r = res["ranking"]
+    L += [f"**Cause:** {res['cause'] or 'none named'} — {r['decision'] if r else ''}", ""]
+    if res["gain"] is not None:
+        g = res["held_out"]
+        L += [f"**Held-out gain:** {100 * g['gain']:.0f} % ± {100 * g['gain_se']:.0f} % "
+              f"(curve error {g['error_before']:.4f} ± {g['error_before_se']:.4f} → "
+              f"{g['error_after']:.4f} ± {g['error_after_se']:.4f})", ""]
+    L += ["## Tests and matching", "",
+          f"Matching: {res['matching']['method']}; reference pressure for switching on Hertz: "
+          f"{res['reference_pressure_kPa']:.0f} kPa.", "",
+          "| test | kind | p′0 (kPa) | e0 | RD | μ_prep | ε_end (%) | role | baseline error |", "|---|---|---|---|---|---|---|---|---|"]
+    for t in study.tests:
+        eb = res["errors_baseline"].get(t.id, {}).get("error")
+        L.append(f"| {t.id} | {t.kind} | {t.p0_kPa:g} | {_fmt(t.e0)} | {_fmt(t.rd)} | {t.mu_prep:g}"
+                 f"{'' if t.matched_inside else ' (clipped)'} | {100 * t.eps_end:.3g} | {t.role} | {_fmt(eb)} |")
+    L += ["", "DEM limit void ratios per p′0: " + ", ".join(
+        f"{p} kPa: e_min {v['e_min']:.3f}, e_max {v['e_max']:.3f}" for p, v in res["matching"]["limits"].items()), ""]
+    L += ["## What is wrong (largest discrepancies, in units of the seed scatter)", "",
+          "| test | feature | measured | simulated | seed sd | z |", "|---|---|---|---|---|---|"]
+    for row in res["discrepancies"][:20]:
+        L.append(f"| {row['test']} | {row['feature']} | {_fmt(row['measured'])} | {_fmt(row['simulated'])} | "
+                 f"{_fmt(row['seed_sd'])} | {_fmt(row['z'], 2)} |")
+    if r:
+        L += ["", "## Named cause: mechanism ranking", "",
+              f"χ² of the discrepancy vector: {r['chi2_total']:.1f} over {r['n_features']} features "
+              f"(p = {r['p_noise']:.2g}).", "",
+              "| mechanism | explained | Δθ (fit coordinates) | ± | p |", "|---|---|---|---|---|"]
+        for f in r["fits"]:
+            L.append(f"| {f['name']} | {100 * f['score']:.0f} % | {_fmt(f['delta_theta'][0])} | {_fmt(f['se'][0])} | "
+                     f"{_fmt(f['p_value'], 2)} |")
+    cal = res["calibration"]
+    if cal:
+        L += ["", f"## Extension and calibration: {cal['mechanism']}", "",
+              f"{get(cal['mechanism']).meaning}", "",
+              f"Fitted on {', '.join(cal['calibration_tests'])} (seeds {cal['seeds']}) with {cal['method']}: "
+              + ", ".join(f"{k} = {v:.4g}" for k, v in cal["fitted"].items())
+              + f"; calibration error {cal['objective_before']:.4f} → {cal['objective_after']:.4f}.", "",
+              "| # | parameters | error |", "|---|---|---|"]
+        for e in cal["evaluations"]:
+            L.append(f"| {e['index']} | {', '.join(f'{k} = {v:.4g}' for k, v in e['values'].items())} | {e['objective']:.4f} |")
+        g = res["held_out"]
+        L += ["", "## Gain on held-out tests", "", "| test | error before | error after | gain |", "|---|---|---|---|"]
+        for tid, v in g["per_test"].items():
+            L.append(f"| {tid} | {_fmt(v['error_before'])} ± {_fmt(v['error_before_se'], 2)} | "
+                     f"{_fmt(v['error_after'])} ± {_fmt(v['error_after_se'], 2)} | {100 * v['gain']:.0f} % |")
+        L.append(f"| **all** | {g['error_before']:.4f} | {g['error_after']:.4f} | **{100 * g['gain']:.0f} %** |")
+    if res.get("dropped"):
+        L += ["", "## Left out", ""] + [f"- {f}" for f in res["dropped"]]
+    if res["failures"]:
+        L += ["", "## Failed runs", ""] + [f"- {f}" for f in res["failures"]]
+    L += ["", "## Figures", ""] + [f"![{p.stem}](figures/{p.name})" for p in figs]
+    L += ["", f"Time: " + ", ".join(f"{k} {v:.0f} s" for k, v in res["timings_s"].items())]
+    atomic_write_text(path, "\n".join(L) + "\n")

@@ -1,0 +1,435 @@
+"""``lammps-triax diagnose``: what the simulation gets wrong, why, the fix, and what the fix gains.
+
+Given measured triaxial tests (a tidy KFS-layout folder, or a folder of the database's
+original ``.dat`` files) and a baseline program, :func:`run_study` runs the steps of a
+:class:`Study`, each a method, in order:
+
+1. **Match densities** (:meth:`Study.match_densities`, :mod:`.matching`).  ``relative_density``
+   (the study's method: the DEM sample gets the test's relative density against the DEM's *own*
+   limit void ratios, since spheres cannot reach sand void ratios) or ``void_ratio`` (the same
+   e0).  Both go through a lookup e0(μ_prep) at each p′0, calibrated once from compressions of
+   the baseline model at the friction values of ``mu_grid``, with the limits e_min (μ_prep = 0)
+   and e_max (the largest, MU_LOOSE in the study) at ``limit_p_kPa`` (LIMIT_P_KPA, as in the
+   study; :mod:`lammps_triax.model.constants`); the target RD uses the test's ``ID0`` column
+   where the data give one, else ID0 from e0 and the KFS limits.  The preparation friction
+   found for a test is kept in every later run (the preparation protocol is held fixed).
+2. **Baseline** (:meth:`Study.baseline`).  Every test simulated with the baseline model, once per
+   seed (seeds are replicate specimens), sheared to the test's strain (capped at
+   ``max_strain``); features (:func:`~.curves.curve_features`), the noise table
+   (:func:`~.noise.noise_table`) and every feature's discrepancy in units of the seed scatter,
+   ``z = (measured − mean over seeds) / σ``, with the trends across tests (:mod:`.discrepancies`).
+3. **Signatures** (:meth:`Study.signatures`).  For every candidate of :mod:`.mechanisms` the
+   baseline runs repeated with the mechanism's primary parameter stepped (paired seeds): the
+   change of the ranking features per unit parameter; and the density nuisance.
+4. **Ranking** (:meth:`Study.rank`).  :func:`~.ranking.rank_mechanisms` fits each signature to the
+   discrepancy vector (weighted least squares, noise units σ_d = √(σ² (s² + 1/n_seeds) + σ_lab²))
+   and names the winner with its explained fraction and the runner-up, or says "no significant
+   discrepancy" / "not explained".
+5. **Calibration** (:meth:`Study.calibrate`).  The winner switched on and its parameter(s) fitted on
+   the calibration tests with scipy (bounded Brent for one parameter, Nelder–Mead for more) on
+   the mean curve error, starting from the ranking's linear estimate; every evaluation is kept.
+6. **Held-out gain** (:meth:`Study.held_out`): curve error before (baseline) and after
+   (calibrated) per held-out test, mean over seeds ± seed scatter, ``gain = 1 − after/before``.
+
+Every simulation goes through one injectable simulator (``simulate``, default
+:func:`~.design.sweep_simulate`: LAMMPS through :func:`lammps_triax.workflows.sweep.run_specs`);
+the completed runs form the study's :class:`~.runtable.RunTable`.  Outputs (:mod:`.report`):
+``OUT/diagnosis.json``, ``OUT/report.md``, ``OUT/figures/*.png`` and the run folders under
+``OUT/runs`` (reused when the same spec is asked again).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import NamedTuple, Optional
+
+import numpy as np
+import pandas as pd
+
+from lammps_triax.discrepancy import discrepancies as D
+from lammps_triax.discrepancy.checks import validate_options
+from lammps_triax.discrepancy.curves import curve_error, curve_features, model_error, rank_feature_names
+from lammps_triax.discrepancy.design import PlannedTest, Simulate, baseline_spec, plan_tests, shear_rate, spec_for_test, sweep_simulate
+from lammps_triax.discrepancy.features import curve_from_history
+from lammps_triax.discrepancy.matching import DensityLookup, density_lookups, match_tests, per_specimen_mu, prepared_void_ratio
+from lammps_triax.discrepancy.mechanisms import Context, get
+from lammps_triax.discrepancy.noise import e0_scatter, noise_covariance, noise_table, sigma_d
+from lammps_triax.discrepancy.options import Options
+from lammps_triax.discrepancy.ranking import RankingResult, rank_mechanisms
+from lammps_triax.discrepancy.report import diagnosis, write_figures, write_report
+from lammps_triax.discrepancy.runtable import Run, RunTable
+from lammps_triax.io import atomic_write_text
+from lammps_triax.model.specs import RunSpec
+from lammps_triax.model.validation import SpecError
+
+
+class RunRequest(NamedTuple):
+    """A simulation the study asks for: its purpose (the run table's), test, seed and spec."""
+
+    purpose: str
+    test: PlannedTest
+    seed: int
+    spec: RunSpec
+
+
+class Study:
+    """One diagnosis: the measured tests, the baseline, the run table and every intermediate result.
+
+    The steps are methods (module docstring); :func:`run_study` calls them in order.  All runs go
+    through ``simulate`` into ``runs_dir`` (default ``out/runs``)."""
+
+    def __init__(self, tests: Sequence, base: RunSpec, out, options: Options = Options(), log=print,
+                 simulate: Simulate = sweep_simulate):
+        self.options = o = options.resolved()
+        self.base = base
+        self.out = Path(out)
+        self.runs_dir = Path(o.runs_dir) if o.runs_dir else self.out / "runs"
+        self.log = log
+        self.simulator = simulate
+        self.tests: list[PlannedTest] = plan_tests(tests, o.max_strain, o.calibrate)
+        p0s = sorted({t.p0_kPa for t in self.tests})
+        self.ctx = Context(p_ref=o.p_ref or 1e3 * float(np.exp(np.mean(np.log(p0s)))))
+        self.rate = {k: shear_rate(base, k, o.rate) for k in ("drained", "undrained")}
+        self.timings: dict[str, float] = {}
+        self.lookups: dict[float, DensityLookup] = {}
+        self.table = RunTable()
+        self.lab_feat: dict[str, dict] = {}
+        self.noise: Optional[pd.DataFrame] = None
+        self.sig: dict[str, pd.Series] = {}              # signature of every candidate (σ_d units per unit parameter)
+        self.sig_steps: dict[str, float] = {}            # its parameter step (fit coordinates)
+        self.sig_density = pd.Series(dtype=float)        # the density nuisance's signature (per unit μ_prep)
+        self.density_nuisance: dict[str, dict] = {}      # per test: σ_μ of the matched μ_prep and its terms
+        self.excluded: dict[str, str] = {}               # candidates left out of the ranking, and why
+        self.d: Optional[pd.Series] = None
+        self.ranking: Optional[RankingResult] = None
+        self.calibration: Optional[dict] = None
+        self.gain: Optional[dict] = None
+        self.res: Optional[dict] = None
+        self.failures: list[str] = []
+        # what the diagnosis left out, one line each in the report: measured rows that were not
+        # numbers, tests whose baseline runs failed, features no signature could be computed for
+        self.dropped: list[str] = [f"{lt.id}: data rows {', '.join(map(str, lt.meta['dropped_rows']))} of "
+                                   f"{lt.meta.get('csv', lt.source)} are not numbers (dropped)"
+                                   for lt in tests if lt.meta and lt.meta.get("dropped_rows")]
+
+    # ----------------------------------------------------------------- helpers
+    def _timed(self, name: str, t0: float) -> None:
+        self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t0
+
+    def by_id(self, test_id: str) -> PlannedTest:
+        return next(t for t in self.tests if t.id == test_id)
+
+    def simulate(self, requests: Sequence[RunRequest]) -> None:
+        """Run the requests through the simulator; add the completed runs to the run table and a
+        line per failed one to ``failures``."""
+        res = self.simulator([r.spec for r in requests], self.runs_dir, self.options.jobs)
+        for (purpose, t, seed, spec), r in zip(requests, res):
+            if not r.ok:
+                self.failures.append(f"{r.folder.name}: {(r.error or r.status).splitlines()[0]}")
+                continue
+            c = curve_from_history(r.history, t.kind)
+            self.table.add(Run(purpose, t.id, seed, spec, Path(r.folder), c, prepared_void_ratio(r.history),
+                               curve_features(c, t.kind, t.eps_end)))
+
+    def requests(self, spec: RunSpec, purpose: str, tests: Sequence[PlannedTest], seeds: Sequence[int]) -> list[RunRequest]:
+        return [RunRequest(purpose, t, s, spec_for_test(spec, t, s, self.rate[t.kind], purpose)) for t in tests for s in seeds]
+
+    def seeds_of(self, purpose: str, test_id: str, seeds: Optional[Sequence[int]] = None) -> list[int]:
+        return self.table.seeds(purpose, test_id, seeds or self.options.seeds)
+
+    def errors(self, purpose: str, t: PlannedTest, seeds: Optional[Sequence[int]] = None) -> list[float]:
+        """Curve error of every seed's run of test t."""
+        return [curve_error(c, t.lab.curve, t.kind)[0] for c in self.table.curves(purpose, t.id, seeds or self.options.seeds)]
+
+    def error(self, purpose: str, t: PlannedTest, seeds: Optional[Sequence[int]] = None) -> tuple[float, float]:
+        """:func:`~.curves.model_error` of the runs ``purpose`` of test t: (error of the seed mean, jackknife se)."""
+        curves = self.table.curves(purpose, t.id, seeds or self.options.seeds)
+        if not curves:
+            return float("nan"), float("nan")
+        return model_error(curves, t.lab.curve, t.kind)
+
+    def sigma_d(self, t: PlannedTest, name: str) -> float:
+        """:func:`~.noise.sigma_d` of feature ``name`` of test t (its baseline seeds)."""
+        o = self.options
+        return sigma_d(self.noise, t.id, name, len(self.seeds_of("base", t.id)), o.measured_scatter,
+                       o.lab_noise_rel, o.lab_noise_abs)
+
+    def discrepancies(self) -> pd.DataFrame:
+        """Every feature and trend: measured, simulated (seed mean), seed scatter, z (:mod:`.discrepancies`)."""
+        return D.discrepancies(self.tests, self.table, self.lab_feat, self.noise, self.options.seeds)
+
+    # ----------------------------------------------------------------- 1. match densities
+    def match_densities(self) -> None:
+        """μ_prep of every test from the density lookups (or per specimen)."""
+        t0 = time.perf_counter()
+        o = self.options
+        p0s = sorted({t.p0_kPa for t in self.tests})
+        self.lookups = density_lookups(self.base, p0s, o.mu_grid, o.matching_seeds, self.runs_dir / "matching", o.jobs,
+                                       o.limit_p_kPa, simulate=self.simulator)
+        self.tests = match_tests(self.tests, self.lookups, o.matching, o.mu_resolution)
+        if o.density == "per_specimen":
+            self.tests = per_specimen_mu(self.tests, self.base, self.rate, o, self.runs_dir, self.log)
+        self._timed("prepare", t0)
+
+    # ----------------------------------------------------------------- 2. baseline
+    def baseline(self) -> None:
+        """The baseline runs; tests with fewer than two completed seeds are left out; the noise table."""
+        t0 = time.perf_counter()
+        o = self.options
+        self.simulate(self.requests(self.base, "base", self.tests, o.seeds))
+        for t in list(self.tests):
+            ok = self.seeds_of("base", t.id)
+            if len(ok) < 2:      # no scatter: the test is left out, the others are diagnosed
+                why = "; ".join(f for f in self.failures if f.startswith(f"{t.id}_base_s")) or "runs failed"
+                self.dropped.append(f"{t.id}: left out, {len(ok)} of {len(o.seeds)} baseline runs completed ({why})")
+                self.log(f"  {self.dropped[-1]}")
+                self.tests.remove(t)
+                continue
+            self.lab_feat[t.id] = curve_features(t.lab.curve, t.kind, t.eps_end)
+        if not self.tests:
+            raise RuntimeError(f"no test has two completed baseline runs: {'; '.join(self.failures[:5])}")
+        if not any(t.role == "held-out" for t in self.tests) or not any(t.role == "calibration" for t in self.tests):
+            raise RuntimeError("after leaving out the failed tests, no calibration or no held-out test is left: "
+                               + "; ".join(self.dropped))
+        self.noise = noise_table(self.tests, self.table, o.seeds)
+        self._timed("compare", t0)
+
+    # ----------------------------------------------------------------- 3. signatures
+    def _paired_change(self, purpose: str, t: PlannedTest, feat: str, seeds: Sequence[int]) -> float:
+        return float(np.mean([self.table.features(purpose, t.id, s).get(feat, np.nan)
+                              - self.table.features("base", t.id, s).get(feat, np.nan) for s in seeds]))
+
+    def _paired_seeds(self, purpose: str, t: PlannedTest) -> list[int]:
+        return [s for s in self.options.signature_seeds if self.table.has(purpose, t.id, s) and self.table.has("base", t.id, s)]
+
+    def signatures(self) -> dict[str, pd.Series]:
+        """Every candidate's signature (paired seeds) and the density nuisance's."""
+        t0 = time.perf_counter()
+        o = self.options
+        requests, steps = [], {}
+        for name in o.mechanisms:
+            spec, du = get(name).probe(self.base, self.ctx)
+            steps[name] = du
+            requests += self.requests(spec, f"sig-{name}", self.tests, o.signature_seeds)
+        for t in self.tests:          # the density nuisance: the same tests prepared a little looser (or denser)
+            dt = dataclasses.replace(t, mu_prep=self._density_probe(t), mu_by_seed={})
+            requests += [RunRequest("sig-density", t, seed, spec_for_test(self.base, dt, seed, self.rate[t.kind], "sig-density"))
+                         for seed in o.signature_seeds]
+        self.simulate(requests)
+        self.sig = {}
+        for name in o.mechanisms:
+            col = {}
+            for t in self.tests:
+                seeds = self._paired_seeds(f"sig-{name}", t)
+                for feat in rank_feature_names(t.kind, t.eps_end):
+                    col[f"{t.id}:{feat}"] = (self._paired_change(f"sig-{name}", t, feat, seeds) / steps[name]
+                                             / self.sigma_d(t, feat)) if seeds else np.nan
+            self.sig[name] = pd.Series(col, dtype=float)
+        self.sig_steps = steps
+        self.density_signature()
+        self._timed("signatures", t0)
+        return self.sig
+
+    def _density_probe(self, t: PlannedTest) -> float:
+        step = self.options.density_step
+        hi = self.options.mu_grid[-1]
+        return round(t.mu_prep + step if t.mu_prep + step <= hi else t.mu_prep - step, 6)
+
+    def density_signature(self) -> None:
+        """The matching nuisance: features per unit μ_prep (σ_d units, paired seeds), and per test
+        the uncertainty σ_μ of the matched μ_prep,
+
+            σ_μ² = (Δe² + σ_lim²) / (de0/dμ)²,
+
+        Δe = e_target − mean e0 of the baseline seeds (the mismatch the matching left),
+        σ_lim = σ_e √(RD² + (1 − RD)²) / √n_lookup the error of the target from the lookup's limit
+        void ratios (σ_e the seed scatter of e0; void-ratio matching: 0), de0/dμ the slope of the
+        sweep.  :meth:`rank` adds Σ_t σ_μ,t² s_t s_tᵀ to the noise covariance, so that a
+        discrepancy that a slightly different preparation density would explain is not blamed
+        on a mechanism."""
+        o = self.options
+        sig_density: dict[str, float] = {}
+        self.density_nuisance = {}
+        e0_sd = e0_scatter(self.tests, self.table, o.seeds)
+        for t in self.tests:
+            dmu = self._density_probe(t) - t.mu_prep
+            seeds = self._paired_seeds("sig-density", t)
+            for feat in rank_feature_names(t.kind, t.eps_end):
+                sig_density[f"{t.id}:{feat}"] = (self._paired_change("sig-density", t, feat, seeds) / dmu
+                                                 / self.sigma_d(t, feat)) if seeds else np.nan
+            e_base = [self.table.e_prep("base", t.id, s) for s in self.seeds_of("base", t.id)]
+            slope = (float(np.mean([self.table.e_prep("sig-density", t.id, s) - self.table.e_prep("base", t.id, s)
+                                    for s in seeds])) / dmu) if seeds else float("nan")
+            de = t.e_target - float(np.mean(e_base))
+            rd = t.rd if o.matching == "relative_density" else float("nan")
+            lim = e0_sd * math.sqrt(rd ** 2 + (1 - rd) ** 2) / math.sqrt(len(o.matching_seeds)) if np.isfinite(rd) else 0.0
+            sigma_mu = math.sqrt(de ** 2 + lim ** 2) / abs(slope) if np.isfinite(slope) and slope != 0 else float("nan")
+            self.density_nuisance[t.id] = {"e_target": t.e_target, "e0_baseline": float(np.mean(e_base)),
+                                           "delta_e": de, "sigma_limits": lim, "de0_dmu": slope, "sigma_mu": sigma_mu}
+        self.sig_density = pd.Series(sig_density, dtype=float)
+
+    # ----------------------------------------------------------------- 4. ranking
+    def rank(self, ranker: Optional[Callable[..., RankingResult]] = None) -> RankingResult:
+        """Rank the candidates (``ranker`` defaults to :func:`~.ranking.rank_mechanisms`)."""
+        ranker = ranker or rank_mechanisms
+        self.d = D.discrepancy_vector(self.tests, self.table, self.lab_feat, self.options.seeds, self.sigma_d)
+        finite = np.isfinite(self.d.to_numpy())
+        sigs, self.excluded = {}, {}
+        for name, col in self.sig.items():      # a signature with failed runs would drop those features for all
+            missing = finite & ~np.isfinite(col.reindex(self.d.index).to_numpy())
+            if missing.sum() > 0.1 * finite.sum():
+                self.excluded[name] = f"signature missing for {int(missing.sum())} of {int(finite.sum())} features"
+            else:
+                sigs[name] = col
+        if not sigs:   # every candidate misses the same features (a test's signature runs failed): drop them
+            d, sigs, lost = D.drop_unsigned_features(self.d, self.sig)
+            if not sigs:
+                raise RuntimeError(f"no candidate has a signature: {self.excluded}; failed runs: {self.failures[:5]}")
+            self.dropped += [f"feature {name}: left out, no candidate's signature runs completed for it" for name in lost]
+            self.excluded, self.d = {}, d
+        cov = noise_covariance(list(self.d.index), self.tests, self.sig_density, self.density_nuisance)
+        self.ranking = ranker(self.d, sigs, cov=cov, alpha=self.options.alpha)
+        return self.ranking
+
+    # ----------------------------------------------------------------- 5. calibration
+    def calibrate(self, name: Optional[str] = None) -> dict:
+        """Fit the mechanism's parameters on the calibration tests (every evaluation recorded)."""
+        from scipy import optimize
+        t0 = time.perf_counter()
+        o = self.options
+        name = name or (self.ranking.winner if self.ranking else None)
+        if name is None:
+            raise SpecError("no mechanism to calibrate")
+        mech = get(name)
+        cal = [t for t in self.tests if t.role == "calibration"]
+        du = float(self.ranking.delta_theta[name][0]) if self.ranking and name in self.ranking.delta_theta else 0.0
+        du = float(np.clip(du, -4 * abs(self.sig_steps.get(name, 1.0)), 4 * abs(self.sig_steps.get(name, 1.0))))
+        start = mech.start(self.base, du, self.ctx)
+        params = mech.fitted
+        base_vals = mech.values(self.base)
+        lo_hi = []
+        for p in params:
+            c = p.to_fit(start[p.name])
+            a, b = c - p.halfwidth, c + p.halfwidth
+            if p.off is None and not (mech.switch is not None and not mech.is_on(self.base)):
+                u0 = p.to_fit(base_vals[p.name])        # a tuned parameter: the baseline stays inside
+                a, b = min(a, u0), max(b, u0)
+            blo, bhi = p.fit_bounds()
+            lo_hi.append((max(a, blo), min(b, bhi)))
+        evals: list[dict] = []
+
+        def objective(u) -> float:
+            u = np.atleast_1d(u)
+            vals = {p.name: p.clip(p.from_fit(float(x))) for p, x in zip(params, u)}
+            spec = mech.apply(self.base, vals, self.ctx)
+            tag = f"cal{len(evals)}"
+            self.simulate(self.requests(spec, tag, cal, o.calibration_seeds))
+            per = {t.id: self.error(tag, t, o.calibration_seeds)[0] for t in cal}
+            obj = float(np.mean(list(per.values())))
+            obj = obj if np.isfinite(obj) else float("inf")
+            evals.append({"index": len(evals), "values": vals, "objective": obj, "tag": tag, "per_test": per})
+            self.log(f"  calibration {len(evals)}: {', '.join(f'{k} = {v:.4g}' for k, v in vals.items())} "
+                     f"-> error {obj:.4f}")
+            return obj
+
+        if len(params) == 1:
+            (a, b), = lo_hi
+            optimize.minimize_scalar(objective, bounds=(a, b), method="bounded",
+                                     options={"xatol": 0.05 * params[0].halfwidth, "maxiter": o.maxiter})
+            method = "scipy.optimize.minimize_scalar(method='bounded')"
+        else:
+            x0 = [min(max(params[i].to_fit(start[p.name]), lo_hi[i][0]), lo_hi[i][1]) for i, p in enumerate(params)]
+            optimize.minimize(objective, x0, method="Nelder-Mead", bounds=lo_hi,
+                              options={"maxfev": o.maxiter, "xatol": 0.02, "fatol": 1e-3})
+            method = "scipy.optimize.minimize(method='Nelder-Mead')"
+        best = min(evals, key=lambda e: e["objective"])
+        base_err = {t.id: self.error("base", t, o.calibration_seeds)[0] for t in cal}
+        self.calibration = {
+            "mechanism": name, "method": method, "parameters": [p.name for p in params],
+            "bounds_fit_coordinates": lo_hi, "start": start, "fitted": best["values"], "best_tag": best["tag"],
+            "objective_before": float(np.mean(list(base_err.values()))), "objective_after": best["objective"],
+            "calibration_tests": [t.id for t in cal], "seeds": list(o.calibration_seeds), "evaluations": evals,
+            "spec_material": dataclasses.asdict(mech.apply(self.base, best["values"], self.ctx).material)}
+        self._timed("calibrate", t0)
+        return self.calibration
+
+    # ----------------------------------------------------------------- 6. held-out gain
+    def held_out(self) -> dict:
+        """Curve errors before/after on the held-out tests (all seeds), per test and overall."""
+        t0 = time.perf_counter()
+        o = self.options
+        mech = get(self.calibration["mechanism"])
+        spec = mech.apply(self.base, self.calibration["fitted"], self.ctx)
+        held = [t for t in self.tests if t.role == "held-out"]
+        if not held:
+            raise SpecError("no held-out tests: give fewer calibration tests")
+        self.simulate(self.requests(spec, "after", held, o.seeds))
+        per = {}
+        for t in held:
+            (eb, sb), (ea, sa) = self.error("base", t), self.error("after", t)
+            per[t.id] = {"kind": t.kind, "p0_kPa": t.p0_kPa, "rd": t.rd, "error_before": eb, "error_before_se": sb,
+                         "error_after": ea, "error_after_se": sa, "gain": 1.0 - ea / eb,
+                         "errors_before_seeds": self.errors("base", t), "errors_after_seeds": self.errors("after", t)}
+        before = float(np.mean([v["error_before"] for v in per.values()]))
+        after = float(np.mean([v["error_after"] for v in per.values()]))
+        sb = math.sqrt(np.nansum([v["error_before_se"] ** 2 for v in per.values()])) / len(per)
+        sa = math.sqrt(np.nansum([v["error_after_se"] ** 2 for v in per.values()])) / len(per)
+        gain = 1.0 - after / before
+        gain_se = (after / before) * math.hypot(sa / after if after else 0.0, sb / before)
+        self.gain = {"held_out_tests": [t.id for t in held], "per_test": per, "error_before": before,
+                     "error_before_se": sb, "error_after": after, "error_after_se": sa, "gain": gain,
+                     "gain_se": gain_se, "definition": "curve error of the seed-mean curve; ± jackknife over seeds; "
+                                                       "gain = 1 - after/before"}
+        self._timed("held_out", t0)
+        return self.gain
+
+
+# ============================================================================ run it all
+def run_study(measured, baseline, out, options: Options = Options(), ranker=None, log=print,
+              simulate: Simulate = sweep_simulate) -> Study:
+    """Every step (module docstring); writes OUT/diagnosis.json, OUT/report.md and the figures and
+    returns the :class:`Study` (its ``res`` is the diagnosis dict).  ``measured``: a folder or a
+    list of LabTest objects; ``baseline``: a program path or a RunSpec; ``ranker`` replaces
+    :func:`~.ranking.rank_mechanisms`; ``simulate`` the simulator (:data:`~.design.Simulate`)."""
+    from lammps_triax.workflows.executor import using
+    with using(options.jobs, options.scheduler, say=log):   # one cluster for every sweep of the study
+        return _run_study(measured, baseline, out, options, ranker, log, simulate)
+
+
+def _run_study(measured, baseline, out, options: Options, ranker, log, simulate) -> Study:
+    t_start = time.perf_counter()
+    base, prog_seeds = baseline_spec(baseline)
+    if prog_seeds and options.seeds == Options().seeds:
+        options = dataclasses.replace(options, seeds=tuple(prog_seeds))
+    tests = validate_options(measured, baseline, out, options)     # every input, before any simulation
+    study = Study(tests, base, out, options, log=log, simulate=simulate)
+    log(f"diagnose: {len(study.tests)} tests, seeds {list(study.options.seeds)}, matching {study.options.matching}")
+    study.match_densities()
+    log("  matched μ_prep: " + ", ".join(f"{t.id} {t.mu_prep:g}" for t in study.tests))
+    study.baseline()
+    study.signatures()
+    r = study.rank(ranker)
+    log(f"  ranking: {r.decision}")
+    if r.winner is not None:
+        study.calibrate()
+        g = study.held_out()
+        log(f"  held-out error {g['error_before']:.4f} -> {g['error_after']:.4f}, gain {100 * g['gain']:.0f} %")
+    study.timings["total"] = time.perf_counter() - t_start
+    res = diagnosis(study)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "diagnosis.json", json.dumps(res, indent=1))
+    figs = write_figures(study, out / "figures") if study.options.figures else []
+    write_report(study, res, out / "report.md", figs)
+    study.res = res
+    return study
+
+
+def diagnose(measured, baseline, out, options: Options = Options(), ranker=None, log=print,
+             simulate: Simulate = sweep_simulate) -> dict:
+    """:func:`run_study` and return the diagnosis dict (what OUT/diagnosis.json holds)."""
+    return run_study(measured, baseline, out, options, ranker, log, simulate).res
