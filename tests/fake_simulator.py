@@ -117,3 +117,31 @@ def fake_run_specs(specs, out, jobs: int = 2, **_):
         (folder / "run.json").write_text(json.dumps({"status": "complete", "stages": [{"e": e0}]}))
         res.append(SweepResult(spec, folder, "complete", 0.0, "", h))
     return res
+
+
+def measured_tests(model, defs, rng: np.random.Generator, specimens: int = 3, q_noise: float = 0.3,
+                   eps_v_noise: float = 1e-5) -> list:
+    """"Measured" tests of the fake model ``model`` (the true material): per definition
+    (id, kind, p′0 kPa, μ_prep, strain), the mean curve of ``specimens`` specimens plus measurement
+    noise, e0 their mean, RD against the fake material's own limits at 100 kPa (as a lab reports
+    RD against its sand's limits) — :class:`~lammps_triax.discrepancy.synthetic.SyntheticTest` s."""
+    import dataclasses
+    from lammps_triax.discrepancy.synthetic import Noise, SyntheticTest, with_noise
+    e_min, e_max = limits(100.0)
+    out = []
+    for i, (tid, kind, p0, mu, eps) in enumerate(defs):
+        cs, es = [], []
+        for k in range(specimens):
+            spec = dataclasses.replace(model, sample=dataclasses.replace(model.sample, p0=p0 * 1e3, mu_prep=mu,
+                                                                         seed=100 + specimens * i + k))
+            c, e0 = shear_curve(spec, kind, eps)
+            cs.append(c)
+            es.append(e0)
+        c = cs[0].copy()
+        for col in ("eps_v", "q_kPa", "p_kPa", "e"):
+            c[col] = np.mean([x[col].to_numpy() for x in cs], axis=0)
+        c["u_kPa"] = np.nan
+        e0 = float(np.mean(es))
+        out.append(SyntheticTest(tid, kind, with_noise(c, kind, rng, Noise(q_kPa=q_noise, eps_v=eps_v_noise)), e0,
+                                 (e_max - e0) / (e_max - e_min), meta={"specimens": specimens}))
+    return out

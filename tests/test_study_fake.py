@@ -1,0 +1,165 @@
+"""The diagnosis study's logic in seconds: LAMMPS replaced by the closed-form fake of
+``fake_simulator.py`` (injected with ``run_study(..., simulate=...)``).
+
+A mechanism is hidden in the "measured" data at a parameter drawn inside the test from a seeded
+generator; the study, given the baseline without it, must name it, calibrate it near the hidden
+value and gain at least half of the held-out curve error back; the no-effect control must name
+nothing.  A ranking that always names the same mechanism must fail these checks.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from fake_simulator import fake_run_specs, measured_tests
+from lammps_triax.discrepancy import mechanisms as M
+from lammps_triax.discrepancy.options import Options
+from lammps_triax.discrepancy.ranking import rank_mechanisms
+from lammps_triax.discrepancy.study import Study, run_study
+from lammps_triax.discrepancy.synthetic import write_measured
+from lammps_triax.model.specs import Compress, Drained, Equilibrate, Output, RunSpec, Sample
+from lammps_triax.model.validation import SpecError
+
+EPS = 0.04
+BASE = RunSpec(name="fake", sample=Sample(n=200), stages=(Compress(), Equilibrate(), Drained(rate=0.5, eps_a_end=EPS)),
+               output=Output(history_every=100))
+DEFS = [("SYN-dense-50", "drained", 50.0, 0.03, EPS), ("SYN-loose-50", "drained", 50.0, 0.2, EPS),
+        ("SYN-dense-400", "drained", 400.0, 0.03, EPS), ("SYN-loose-400", "drained", 400.0, 0.2, EPS),
+        ("SYN-U-200", "undrained", 200.0, 0.1, EPS)]
+CAL = ["SYN-dense-50", "SYN-loose-50"]
+#: hidden parameter: (name, low, high, log-uniform), drawn with a generator seeded in the test
+DRAWS = {"interparticle_friction": ("mu", 0.40, 0.50, False),
+         "contact_stiffness": ("Ec", 320e6, 600e6, True)}
+#: how close the calibrated value must come to the hidden one (relative)
+TOLERANCE = {"interparticle_friction": 0.05, "contact_stiffness": 0.15}
+MIN_GAIN = 0.5
+
+
+def options(**kw) -> Options:
+    return Options(**{**dict(seeds=(1, 2, 3), maxiter=6, max_strain=EPS, calibrate=CAL, figures=False, jobs=1), **kw})
+
+
+def draw(name: str, rng: np.random.Generator) -> float:
+    _, lo, hi, log = DRAWS[name]
+    return float(math.exp(rng.uniform(math.log(lo), math.log(hi))) if log else rng.uniform(lo, hi))
+
+
+@pytest.fixture(scope="module")
+def cases(tmp_path_factory):
+    """Each case (hidden mechanism or None) computed once: (hidden value, study)."""
+    root = tmp_path_factory.mktemp("fake_study")
+    done: dict = {}
+
+    def get(hidden):
+        if hidden not in done:
+            rng = np.random.default_rng(4100 + sorted(DRAWS).index(hidden) if hidden else 4099)
+            model, value = BASE, None
+            if hidden is not None:
+                value = draw(hidden, rng)
+                model = M.get(hidden).apply(BASE, {DRAWS[hidden][0]: value}, M.Context())
+            key = hidden or "none"
+            folder = write_measured(root / "measured" / key, measured_tests(model, DEFS, rng))
+            study = run_study(folder, BASE, root / "out" / key, options(figures=hidden == "interparticle_friction"),
+                              log=lambda *a: None, simulate=fake_run_specs)
+            done[hidden] = (value, study)
+        return done[hidden]
+    return get
+
+
+def verdict(res: dict, hidden) -> list[str]:
+    """What is wrong with a diagnosis of data that hide ``hidden`` (None: nothing hidden)."""
+    rk = res["ranking"]
+    if hidden is None:
+        problems = []
+        if res["cause"] is not None:
+            problems.append(f"named {res['cause']} where nothing is hidden")
+        if not rk["decision"].startswith("no significant discrepancy"):
+            problems.append(f"decision {rk['decision']!r}")
+        return problems
+    if res["cause"] != hidden:
+        return [f"named {res['cause']} instead of {hidden} ({rk['decision']})"]
+    problems = []
+    if rk["runner_up"] in (None, hidden):
+        problems.append(f"no proper runner-up ({rk['runner_up']})")
+    if res["gain"] is None or res["gain"] < MIN_GAIN:
+        problems.append(f"held-out gain {res['gain']} below {MIN_GAIN}")
+    return problems
+
+
+@pytest.mark.parametrize("hidden", sorted(DRAWS))
+def test_hidden_mechanism_is_named_calibrated_and_gains(cases, hidden):
+    value, study = cases(hidden)
+    res = study.res
+    problems = verdict(res, hidden)
+    assert not problems, f"hidden {hidden} = {value}: " + "; ".join(problems)
+    cal = res["calibration"]
+    fitted = cal["fitted"][DRAWS[hidden][0]]
+    assert fitted == pytest.approx(value, rel=TOLERANCE[hidden]), f"fitted {fitted} for hidden {value}"
+    assert cal["objective_after"] < cal["objective_before"]
+    assert set(res["held_out_tests"]) == {d[0] for d in DEFS} - set(CAL)
+    for tid, v in res["held_out"]["per_test"].items():
+        assert v["error_after"] < v["error_before"], tid
+    # the run table holds every purpose of the study, the held-out runs for every held-out test and seed
+    assert {"base", "sig-density", "after", cal["best_tag"]} <= set(study.table.purposes())
+    assert len(study.table.rows("after")) == len(res["held_out_tests"]) * len(study.options.seeds)
+
+
+def test_no_effect_control(cases):
+    _, study = cases(None)
+    res = study.res
+    assert not verdict(res, None), verdict(res, None)
+    assert res["calibration"] is None and res["gain"] is None
+    assert res["ranking"]["chi2_total"] < 2 * res["ranking"]["n_features"]
+
+
+def test_outputs_are_written(cases):
+    _, study = cases("interparticle_friction")
+    out = study.out
+    assert (out / "diagnosis.json").is_file() and (out / "report.md").is_file()
+    assert "**Cause:** interparticle_friction" in (out / "report.md").read_text()
+    assert {"ranking.png", "gain.png", "calibration.png"} <= {p.name for p in (out / "figures").glob("*.png")}
+    assert not list(out.glob("*.tmp*"))           # atomic writes leave no temporaries
+
+
+def test_constant_answer_is_rejected(cases):
+    """Mutation check: a ranking that always names the same mechanism fails the checks above for
+    every case but (at most) the one whose answer it is, and always for the control."""
+    computed = {h: cases(h) for h in (None, *sorted(DRAWS))}
+    for const in ("interparticle_friction", "contact_stiffness", "hertz_mindlin"):
+        def ranker(d, sig, **kw):
+            r = rank_mechanisms(d, sig, **kw)
+            return dataclasses.replace(r, winner=const, runner_up=r.best if r.best != const else r.runner_up,
+                                       decision=f"{const} (constant answer)")
+        rejected = []
+        for hidden, (_, study) in computed.items():
+            honest = study.ranking
+            try:
+                r = study.rank(ranker)
+            finally:
+                study.ranking = honest
+            mutated = dict(study.res, cause=r.winner, ranking=dict(study.res["ranking"], winner=r.winner,
+                                                                    runner_up=r.runner_up, decision=r.decision))
+            if verdict(mutated, hidden):
+                rejected.append(hidden)
+        assert None in rejected and len(rejected) >= len(computed) - 1, (const, rejected)
+
+
+def test_study_state_is_set_in_init(tmp_path):
+    """Every attribute a step sets exists from the start (no getattr defaults), and bad input is a SpecError."""
+    folder = write_measured(tmp_path / "m", measured_tests(BASE, DEFS[:2], np.random.default_rng(1)))
+    from lammps_triax.discrepancy.measured import load_measured
+    lab = load_measured(folder)
+    study = Study(lab, BASE, tmp_path / "out", options(calibrate=["SYN-dense-50"]), simulate=fake_run_specs)
+    before = set(vars(study))
+    study.match_densities()
+    study.baseline()
+    study.signatures()
+    study.rank()
+    assert set(vars(study)) == before
+    with pytest.raises(SpecError, match="calibration tests"):
+        Study(lab, BASE, tmp_path / "out", options(calibrate=["NOPE"]), simulate=fake_run_specs)
+    with pytest.raises(SpecError, match="two seeds"):
+        Study(lab, BASE, tmp_path / "out", dataclasses.replace(options(), seeds=(1,)), simulate=fake_run_specs)
