@@ -163,3 +163,22 @@ def test_study_state_is_set_in_init(tmp_path):
         Study(lab, BASE, tmp_path / "out", options(calibrate=["NOPE"]), simulate=fake_run_specs)
     with pytest.raises(SpecError, match="two seeds"):
         Study(lab, BASE, tmp_path / "out", dataclasses.replace(options(), seeds=(1,)), simulate=fake_run_specs)
+
+
+def test_measured_data_errors_are_one_line(tmp_path):
+    """An unknown test id or a folder without data: a LabDataError / LabDataMissing naming it, and
+    a SpecError through the input checks (the CLI prints it as one line)."""
+    from lammps_triax.discrepancy.checks import load_tests
+    from lammps_triax.discrepancy.measured import load_measured
+    from lammps_triax.lab.kfsdb import LabDataError, LabDataMissing
+    folder = write_measured(tmp_path / "m", measured_tests(BASE, DEFS[:1], np.random.default_rng(1)))
+    with pytest.raises(LabDataError, match="NOPE"):
+        load_measured(folder, ["NOPE"])
+    with pytest.raises(SpecError, match="test id 'NOPE' unknown"):
+        load_tests(folder, ["NOPE"])
+    (tmp_path / "dat").mkdir()
+    (tmp_path / "dat" / "TMD1.dat").write_text("")
+    with pytest.raises(LabDataError, match="no .dat file for TMD2"):
+        load_measured(tmp_path / "dat", ["TMD2"])
+    with pytest.raises(LabDataMissing):
+        load_measured(tmp_path / "empty")

@@ -46,7 +46,7 @@ class DensityLookup:
 
     e0 is the void ratio of the prepared specimen (end of the compress stage).  The DEM's limit
     void ratios are e_min = e(μ_prep = 0) and e_max = e(μ_prep = largest of the grid) at the limit
-    pressure (``limits``; the study's 100 kPa), or at this p′0 when no limit pressure is given;
+    pressure (``limits``; the study's LIMIT_P_KPA), or at this p′0 when no limit pressure is given;
     RD = (e_max − e0) / (e_max − e_min) with e0 at p′0.  Between grid points
     e0(μ) is interpolated linearly on its isotonic (non-decreasing) fit."""
 
