@@ -13,9 +13,14 @@ Where the jobs run (:class:`Executor`):
 * ``scheduler="cluster.toml"``: a dask-jobqueue cluster (Slurm, PBS, ...) from a cluster spec
   (:func:`jobqueue_cluster`; ``pip install .[cluster]``).
 
-Isolation: a Dask task does not run its job itself; it starts a fresh Python process for it
-(``python -m lammps_triax.workflows.executor JOB RESULT``) and waits, so a LAMMPS crash, a numba or
-MPI state ends that process only: the worker goes on and the job is reported failed.
+Isolation: a Dask task does not run its job itself; it starts a fresh process for it and waits,
+so a LAMMPS crash, a numba or MPI state ends that process only: the worker goes on and the job is
+reported failed.  The process is forked from a per-worker fork server that has imported the
+package, numba's compiled kernel and the ``lammps`` module once (:data:`PRELOAD`; no LAMMPS
+instance, so no MPI state, exists before the fork): a fresh ``python -m
+lammps_triax.workflows.executor JOB RESULT`` spent about 2 s of CPU per run on imports, the
+fork takes milliseconds (``analysis/results/executor_fork/``).  Where the platform has no fork
+server the fresh interpreter is used.
 
 Faults: a worker that dies (SIGKILL, a lost node) loses no run.  Its job's process sees its parent
 gone and stops at the end of its chunk (SIGTERM to itself: the runner records ``failed``,
@@ -389,9 +394,12 @@ class LocalWorkers:
                # no memory limit: the runs live in the jobs' processes, not in the worker (whose
                # monitor would otherwise restart it at a fraction of the machine's memory)
                "--memory-limit", "0"]
+        # non-daemonic worker processes: they may fork their jobs from a fork server (isolated)
+        env = dict(os.environ, DASK_DISTRIBUTED__WORKER__DAEMON="False")
         with open(self.log, "ab") as log:
             self.procs = [subprocess.Popen(cmd + ["--name", f"local-{i}"], stdin=subprocess.DEVNULL, stdout=log,
-                                           stderr=subprocess.STDOUT, start_new_session=True) for i in range(n)]
+                                           stderr=subprocess.STDOUT, start_new_session=True, env=env)
+                          for i in range(n)]
 
     def log_tail(self) -> str:
         with contextlib.suppress(OSError):
@@ -466,16 +474,95 @@ def _remote(job: Job, key: str, stop_name: str, topic: str) -> tuple:
         worker.log_event(topic, {"end": key})
 
 
+#: what the fork server imports once (lammps_triax.workflows._preload: the run path, numba's
+#: kernel, the lammps module)
+PRELOAD = ("lammps_triax.workflows._preload",)
+_FORKSERVER: list = []
+
+
+def _fork_context():
+    """The multiprocessing fork-server context of this worker, or None where there is none."""
+    if not _FORKSERVER:
+        import multiprocessing
+        ctx = None
+        # a daemonic worker may not have children (dask's default; the embedded cluster's workers
+        # are started non-daemonic, LocalWorkers): then a fresh interpreter per job
+        if ("forkserver" in multiprocessing.get_all_start_methods() and not multiprocessing.current_process().daemon
+                and not os.environ.get("LAMMPS_TRIAX_NO_FORKSERVER")):
+            ctx = multiprocessing.get_context("forkserver")
+            ctx.set_forkserver_preload(list(PRELOAD))
+        _FORKSERVER.append(ctx)
+    return _FORKSERVER[0]
+
+
+class _Forked:
+    """A job's process forked from the fork server, with Popen's poll/returncode/signals."""
+
+    def __init__(self, ctx, inp: Path, out: Path, log: Path, worker: str):
+        self.p = ctx.Process(target=_forked_main, args=(str(inp), str(out), str(log), worker), daemon=False)
+        self.p.start()
+
+    def poll(self):
+        return self.p.exitcode
+
+    @property
+    def returncode(self):
+        return self.p.exitcode
+
+    def send_signal(self, sig):
+        with contextlib.suppress(ProcessLookupError, TypeError):
+            os.kill(self.p.pid, sig)
+
+    def kill(self):
+        self.send_signal(signal.SIGKILL)
+
+    def wait(self, timeout=None):
+        self.p.join(timeout)
+        if self.p.exitcode is None:
+            raise subprocess.TimeoutExpired("job", timeout)
+        return self.p.exitcode
+
+
+def probe() -> dict:
+    """A job that imports what a run imports and reports its process's CPU seconds so far (the
+    per-job start-up cost: ``analysis/executor_fork.py``) and whether it was forked."""
+    import importlib
+    for mod in PRELOAD:
+        importlib.import_module(mod)
+    return {"pid": os.getpid(), "cpu_s": time.process_time(), "env_worker": bool(os.environ.get(ENV_WORKER))}
+
+
+def _forked_main(inp: str, out: str, log: str, worker: str) -> None:
+    """The job's process (forked): its own session, output to the log, the worker's record."""
+    os.setsid()
+    fd = os.open(log, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+    os.dup2(fd, 1)
+    os.dup2(fd, 2)
+    os.close(fd)
+    nul = os.open(os.devnull, os.O_RDONLY)
+    os.dup2(nul, 0)
+    os.close(nul)
+    os.environ[ENV_WORKER] = worker
+    sys.exit(_child(inp, out))
+
+
 def isolated(job: Job, key: str, info: dict, should_stop: Callable[[float], bool] = lambda t: time.sleep(t)) -> tuple:
-    """(ok, value, error) of ``job`` run in a fresh Python process; ``should_stop(timeout)`` is
-    polled while it runs (True: SIGTERM, the job ends its chunk; killed after STOP_GRACE_S)."""
+    """(ok, value, error) of ``job`` run in a process of its own (module docstring);
+    ``should_stop(timeout)`` is polled while it runs (True: SIGTERM, the job ends its chunk;
+    killed after STOP_GRACE_S)."""
     with tempfile.TemporaryDirectory(prefix="lammps_triax-job-") as tmp:
         inp, out, log = Path(tmp) / "job.pkl", Path(tmp) / "result.pkl", Path(tmp) / "output.txt"
         inp.write_bytes(pickle.dumps((job, key)))
-        env = dict(os.environ, **{ENV_WORKER: json.dumps({**info, "task": key})})
-        with open(log, "wb") as f:
-            proc = subprocess.Popen([sys.executable, "-m", __name__, str(inp), str(out)], stdin=subprocess.DEVNULL,
-                                    stdout=f, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+        worker = json.dumps({**info, "task": key})
+        ctx = _fork_context()
+        if ctx is not None:
+            log.touch()
+            proc = _Forked(ctx, inp, out, log, worker)
+        else:
+            env = dict(os.environ, **{ENV_WORKER: worker})
+            with open(log, "wb") as f:
+                proc = subprocess.Popen([sys.executable, "-m", __name__, str(inp), str(out)], stdin=subprocess.DEVNULL,
+                                        stdout=f, stderr=subprocess.STDOUT, env=env, start_new_session=True)
         try:
             while proc.poll() is None:
                 if should_stop(POLL_S):
@@ -491,7 +578,7 @@ def isolated(job: Job, key: str, info: dict, should_stop: Callable[[float], bool
         return False, None, f"the job's process ended ({how}) without a result" + (f":\n{tail}" if tail else "")
 
 
-def _terminate(proc: subprocess.Popen) -> None:
+def _terminate(proc) -> None:
     if proc.poll() is None:
         proc.send_signal(signal.SIGTERM)
         try:
