@@ -257,7 +257,7 @@ def test_first_stage_from_another_compression_is_not_used(limits_both, cache):
     """A cached compression with another μ_prep (or from another cloud) is not taken for a run's
     first stage, whatever folder is offered."""
     from lammps_triax.lammps.plan import build_plan
-    from lammps_triax.runs.runner import first_stage_source
+    from lammps_triax.runs.reuse import first_stage_source
     dense = prep.Store(spec_for("walls"), cache).run_dir(0.0, [100e3])
     assert (dense / "run.json").exists()
     same, _ = first_stage_source(build_plan(spec_for("walls", mu_prep=0.0)), dense)

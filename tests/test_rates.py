@@ -5,7 +5,7 @@ import math
 import pytest
 
 from lammps_triax.lammps.plan import build_plan
-from lammps_triax.runs.runner import plan_record
+from lammps_triax.runs.summary import plan_record
 from lammps_triax.model.program import program_from_dict
 from lammps_triax.model.rates import VERIFIED_I, VERIFIED_KINDS
 from lammps_triax.model.specs import Drained, Sample, Undrained

@@ -17,7 +17,9 @@ import pytest
 
 from lammps_triax.lammps.driver import RunFailed
 from lammps_triax.lammps.plan import build_plan
-from lammps_triax.runs.runner import RunFolderError, RunLock, folder_status, run_spec
+from lammps_triax.runs.lock import RunFolderError, RunLock
+from lammps_triax.runs.record import folder_status
+from lammps_triax.runs.runner import run_spec
 from lammps_triax.postprocess.history import read_history
 from lammps_triax.io import atomic_output, atomic_write_json
 from lammps_triax.model.specs import Compress, Drained, Numerics, Output, Sample
@@ -216,7 +218,7 @@ def test_second_writer_is_refused_by_the_lock(tmp_path):
 
 
 def test_lock_of_a_killed_process_is_free(tmp_path):
-    code = f"from lammps_triax.runs.runner import RunLock; RunLock({str(tmp_path)!r}).acquire(); print('held', flush=True); import time; time.sleep(60)"
+    code = f"from lammps_triax.runs.lock import RunLock; RunLock({str(tmp_path)!r}).acquire(); print('held', flush=True); import time; time.sleep(60)"
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
     assert proc.stdout.readline().strip() == "held"
     assert RunLock(tmp_path).is_locked() and str(proc.pid) in RunLock(tmp_path).holder()

@@ -13,14 +13,16 @@ import time
 
 import pytest
 
-from lammps_triax.runs.runner import RunFolderError, folder_status, run_spec
+from lammps_triax.runs.lock import RunFolderError
+from lammps_triax.runs.record import folder_status
+from lammps_triax.runs.runner import run_spec
 from lammps_triax.model.specs import Drained, Equilibrate, Output
 
 from conftest import fast_compress, small_spec, with_fast_compress
 from failure_modes import failure_mode
 
 
-REPLACED = "previous_run"     # where a forced rerun keeps the run it replaces (runner.REPLACED)
+REPLACED = "previous_run"     # where a forced rerun keeps the run it replaces (runs.folder.REPLACED)
 
 
 def tiny(name="t"):

@@ -119,7 +119,7 @@ def main(argv=None) -> int:
     except Exception as exc:  # noqa: BLE001 - one clear line for run failures, traceback with -X dev
         from lammps_triax.lammps.driver import RunFailed
         from lammps_triax.workflows.executor import JobFailed
-        from lammps_triax.runs.runner import RunFolderError
+        from lammps_triax.runs.lock import RunFolderError
         if isinstance(exc, (RunFailed, RunFolderError, JobFailed, FileNotFoundError)):
             print(f"lammps-triax: error: {exc}", file=sys.stderr)
             return 1

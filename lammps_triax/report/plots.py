@@ -113,16 +113,15 @@ def cycle_number(steps, start: int, reversals) -> np.ndarray:
 def run_state_note(run_dir) -> str:
     """"" for a complete run; else what the figures must say: failed (reason), interrupted, running,
     or no record at all."""
-    from lammps_triax.runs.runner import folder_status
-    from lammps_triax.io import read_json
+    from lammps_triax.runs.record import RunRecord, RunRecordError, folder_status
     status = folder_status(run_dir)
     if status == "complete":
         return ""
     if status == "empty":
         return "no run.json: the run's status is unknown"
     try:
-        reason = read_json(Path(run_dir) / "run.json").get("reason")
-    except (OSError, ValueError):
+        reason = RunRecord.from_directory(run_dir).get("reason")
+    except (OSError, RunRecordError):
         reason = None
     return f"run {status}" + (f": {reason}" if reason else ": the figures end where it stopped")
 

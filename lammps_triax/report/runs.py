@@ -24,6 +24,7 @@ import pandas as pd
 from lammps_triax.postprocess.run import history_with_stage_index
 from lammps_triax.lab.kfsdb import relative_density
 from lammps_triax.model.validation import SpecError
+from lammps_triax.runs.record import RunRecord, RunRecordError
 
 SHEAR_KINDS = ("drained", "undrained", "cyclic")
 LIMITS_FILE = "limits.json"
@@ -165,9 +166,9 @@ def read_run(folder) -> RunResult:
     if not rec_path.is_file():
         raise ReportError(f"{folder}: no run.json (not a run folder of lammps-triax run)")
     try:
-        record = json.loads(rec_path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ReportError(f"{rec_path}: not readable JSON ({exc.msg}, line {exc.lineno})") from None
+        record = RunRecord.read(rec_path).to_dict()
+    except RunRecordError as exc:
+        raise ReportError(str(exc)) from None
     if not (folder / "history.csv").is_file():
         raise ReportError(f"{folder}: run.json but no history.csv (status {record.get('status', '?')})")
     h = history_with_stage_index(folder)

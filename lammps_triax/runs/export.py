@@ -33,6 +33,11 @@ from lammps_triax.model.program import load_program
 from lammps_triax.model.specs import RunSpec
 from lammps_triax.lammps.plan import RunPlan, build_plan, write_cloud_data
 from lammps_triax.lammps.render import render_deck
+from lammps_triax.runs.folder import clean_run_files, is_run_file
+from lammps_triax.runs.lock import RunFolderError
+from lammps_triax.runs.provenance import versions
+from lammps_triax.runs.record import RunRecord
+from lammps_triax.runs.summary import friction_after, plan_record, summarise
 
 DECK = "in.lmp"
 
@@ -54,7 +59,6 @@ def export_run(spec: RunSpec, folder, plan: Optional[RunPlan] = None, prepare_se
     ``prepare_serial``: also write ``prep.lmp`` (the preparation stages, run serially) and
     ``shear.lmp`` (the rest, from the preparation's restart, for ``mpirun``): preparing on
     several ranks biased the packings (issue 7 note), shearing on several ranks did not."""
-    from lammps_triax.runs.runner import _friction_after, plan_record, versions
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     plan = plan or build_plan(spec)
@@ -73,7 +77,7 @@ def export_run(spec: RunSpec, folder, plan: Optional[RunPlan] = None, prepare_se
         last = plan.stages[k - 1]
         atomic_write_text(folder / PREP_DECK, render_deck(plan, ctx, plan.stages[:k]))
         shear_ctx = {**ctx, "restart_file": f"stage{last.index}_{last.label}.restart",
-                     "friction_prep": _friction_after(plan, k)}
+                     "friction_prep": friction_after(plan, k)}
         atomic_write_text(folder / SHEAR_DECK, render_deck(plan, shear_ctx, plan.stages[k:]))
     atomic_write_json(folder / "spec.json", {"name": spec.name, "spec": spec.to_dict(), "plan": plan_record(plan),
                                              "exported": _dt.datetime.now().isoformat(timespec="seconds"),
@@ -83,10 +87,9 @@ def export_run(spec: RunSpec, folder, plan: Optional[RunPlan] = None, prepare_se
 
 def deck_results(folder: Path) -> list[str]:
     """Outputs of a deck that ran in ``folder`` (history, logs, restarts, dumps, run.json)."""
-    from lammps_triax.runs.runner import _run_file
     if not folder.is_dir():
         return []
-    return sorted(p.name for p in folder.iterdir() if _run_file(p) and p.name != "cloud.data"
+    return sorted(p.name for p in folder.iterdir() if is_run_file(p) and p.name != "cloud.data"
                   or p.name == SHEAR_LOG)
 
 
@@ -94,7 +97,6 @@ def export_program(program_path, out, prepare_serial: bool = False, force: bool 
     """Write every run's deck folder under ``out/<program>``.  A folder that holds a run's results
     is refused (before anything is written) unless ``force``, which removes them: a new deck over
     old results would make ``collect`` pair the new spec with the old data."""
-    from lammps_triax.runs.runner import RunFolderError, _clean
     prog = load_program(program_path)
     base = Path(out) / prog.name
     for spec in prog.runs:
@@ -105,7 +107,7 @@ def export_program(program_path, out, prepare_serial: bool = False, force: bool 
                                  "--force to export over them (they are removed)")
     if force:
         for spec in prog.runs:
-            _clean(base / spec.name)
+            clean_run_files(base / spec.name)
             (base / spec.name / SHEAR_LOG).unlink(missing_ok=True)
     decks = []
     for spec in prog.runs:
@@ -224,15 +226,13 @@ def collect(folder) -> list[Path]:
         if mismatch:
             status, err = "failed", (f"the results do not match spec.json ({mismatch}): the deck was exported again "
                                      "over another deck's results; run it again")
-        record = {"name": meta["name"], "status": status, "source": "deck",
-                  "reason": None if status == "complete" else (err or f"{len(stages)} of {n_stages} stages finished"),
-                  "spec": meta["spec"], "seed": meta["spec"]["sample"]["seed"], "plan": meta["plan"],
-                  "stages": stages, "versions": meta.get("versions", {})}
-        from lammps_triax.runs.runner import summarise
+        record = RunRecord(name=meta["name"], status=status, source="deck",
+                           reason=None if status == "complete" else (err or f"{len(stages)} of {n_stages} stages finished"),
+                           spec=meta["spec"], seed=meta["spec"]["sample"]["seed"], plan=meta["plan"],
+                           stages=stages, versions=meta.get("versions", {}))
         if (run / "history.csv").exists():
-            record["summary"] = summarise(run, record)
-        atomic_write_json(run / "run.json", record)
-        out.append(run / "run.json")
+            record.summary = summarise(run, record.to_dict())
+        out.append(record.write(run))
     return out
 
 

@@ -11,7 +11,9 @@ from lammps_triax.model.specs import RunSpec
 from lammps_triax.model.validation import SpecError
 from lammps_triax.lammps.driver import RunFailed
 from lammps_triax.workflows.executor import Executor, Job, Outcome, check_jobs
-from lammps_triax.runs.runner import RunFolderError, folder_status, run_spec
+from lammps_triax.runs.lock import RunFolderError
+from lammps_triax.runs.record import RunRecord, folder_status
+from lammps_triax.runs.runner import run_spec
 
 
 def check_lab_references(runs: list[RunSpec], lab_dir=None) -> None:
@@ -124,9 +126,9 @@ def run_program(program_path, out, force: bool = False, resume: bool = False, jo
 
 def _twins(work: list) -> tuple[list, list]:
     """``work`` without runs that compute what an earlier one does (same spec apart from name,
-    notes and compare_with, ``runner.same_run_key``; e.g. a sample that two thesis tables
+    notes and compare_with, ``runs.reuse.same_run_key``; e.g. a sample that two thesis tables
     share), and those as [(program, spec, (program, spec) of the one that runs)]."""
-    from lammps_triax.runs.runner import same_run_key
+    from lammps_triax.runs.reuse import same_run_key
     first, keep, twins = {}, [], []
     for g, spec in work:
         k = same_run_key(spec)
@@ -139,13 +141,12 @@ def _twins(work: list) -> tuple[list, list]:
 
 
 def _copy(source: Path, spec: RunSpec, folder: Path, force: bool, resume: bool) -> tuple[str, str, str]:
-    from lammps_triax.io import read_json
     from lammps_triax.model.specs import run_spec_from_dict
-    from lammps_triax.runs.runner import copy_run
+    from lammps_triax.runs.reuse import copy_run
     if folder_status(source) != "complete":
         return spec.name, "failed", f"not run: the same run {source} did not complete"
     # the source's spec as it ran (a density target resolved to its μ_prep, with the note), renamed
-    ran = run_spec_from_dict(read_json(source / "run.json")["spec"])
+    ran = run_spec_from_dict(RunRecord.from_directory(source).spec)
     try:
         copy_run(source, ran.replace(name=spec.name, compare_with=spec.compare_with), folder, force=force, resume=resume)
     except RunFolderError as exc:

@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Optional
 
 from lammps_triax.io import atomic_write_json, read_json
+from lammps_triax.runs.record import RunRecord
 from lammps_triax.model.specs import Compress, Drained, Equilibrate, Output, RunSpec, Sample
 
 
@@ -82,8 +83,7 @@ def prepare_packing(folder: Path, n: int = 1000, seed: int = 1, mu_prep: float =
     from lammps_triax.runs.runner import run_spec
     spec = RunSpec(name="bench", sample=Sample(n=n, seed=seed, mu_prep=mu_prep),
                    stages=(Compress(), Equilibrate()), output=Output(history_every=5000))
-    rec = folder / "run.json"
-    if not (rec.exists() and read_json(rec).get("status") == "complete"):
+    if not ((folder / "run.json").exists() and RunRecord.from_directory(folder).get("status") == "complete"):
         run_spec(spec, folder, force=True, progress=False)
     return spec
 
@@ -388,7 +388,7 @@ def time_to_solution(programs: list[Path], out: Path, jobs: int = 2, inertial_nu
     found = [(rj.parent.parent.name, rj) for rj in sorted(Path(out).glob("*/*/run.json"))]
     found += [("calibration compressions", rj) for rj in sorted(Path(out).glob("_preparation/runs/*/*/run.json"))]
     for group, rj in found:
-        rec = read_json(rj)
+        rec = RunRecord.read(rj)
         g = per.setdefault(group, {"runs": 0, "complete": 0, "run_wall_s": 0.0, "copied": 0, "first_stage_from_cache": 0})
         g["runs"] += 1
         g["complete"] += rec.get("status") == "complete"

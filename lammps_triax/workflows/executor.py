@@ -54,9 +54,11 @@ from pathlib import Path
 from typing import Any, Callable, Optional, Sequence
 
 from lammps_triax.model.validation import SpecError
+from lammps_triax.runs.lock import RunLock
+from lammps_triax.runs.provenance import ENV_WORKER
+from lammps_triax.runs.record import RunRecord, RunRecordError
 
 ENV_SCHEDULER = "LAMMPS_TRIAX_SCHEDULER"
-ENV_WORKER = "LAMMPS_TRIAX_WORKER"
 #: a job asked to stop ends its chunk first; after this long it is killed (its run then reads
 #: as interrupted: still resumable)
 STOP_GRACE_S = 120.0
@@ -505,10 +507,9 @@ def _terminate(proc: subprocess.Popen) -> None:
 
 def _attempted(folder: Path, key: str) -> bool:
     """Whether an earlier attempt of task ``key`` wrote the run folder's record."""
-    from lammps_triax.io import read_json
     try:
-        return (read_json(folder / "run.json").get("worker") or {}).get("task") == key
-    except (OSError, ValueError, AttributeError):
+        return (RunRecord.from_directory(folder).get("worker") or {}).get("task") == key
+    except (OSError, RunRecordError, AttributeError):
         return False
 
 
@@ -527,7 +528,6 @@ def _watch_parent(poll: float = POLL_S) -> None:
 
 def _child(inp: str, out: str) -> int:
     from lammps_triax.io import atomic_write_bytes
-    from lammps_triax.runs.runner import RunLock
     from lammps_triax.lammps.signals import Terminated
 
     def terminated(signum, frame):   # outside a run (whose runner defers it to the chunk's end)

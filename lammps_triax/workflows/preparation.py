@@ -368,7 +368,7 @@ def shared_compressions(spec: RunSpec, mu_max: float = 0.51,
 def first_stage_folder(spec: RunSpec, cache_dir=None) -> Optional[Path]:
     """The cached compression of this spec's cloud with its μ_prep to p′0 (None if there is none):
     for a run with a density target, the calibration's last compression, which is the run's own
-    first stage (``engine.runner.run_spec(first_stage_from=...)`` checks that and starts after it)."""
+    first stage (``runs.runner.run_spec(first_stage_from=...)`` checks that and starts after it)."""
     st = spec.stages[0] if spec.stages else None
     if spec.sample.mu_prep is None or not isinstance(st, Compress) or st.kind != "compress":
         return None

@@ -23,6 +23,7 @@ from typing import Optional
 import pandas as pd
 
 from lammps_triax.model.specs import RunSpec
+from lammps_triax.runs.record import RunRecord, RunRecordError
 
 
 def spec_key(spec: RunSpec) -> str:
@@ -66,22 +67,22 @@ def _complete(spec: RunSpec, folder: Path) -> bool:
 
 def _sources(todo: dict, out: Path) -> dict:
     """{folder to do: a complete run in ``out`` that ends stage 1 as it would}: the same
-    ``first_stage_key`` in run.json (``engine.runner.first_stage_key``; e.g. runs that differ only
+    ``first_stage_key`` in run.json (``runs.reuse.first_stage_key``; e.g. runs that differ only
     in the shearing friction, which is set after the compression).  The run then starts from that
     run's stage-1 restart (``run_spec(first_stage_from=...)`` checks the match again, command for
     command), bit for bit the run it would have been."""
     from lammps_triax.lammps.plan import build_plan
-    from lammps_triax.runs.runner import first_stage_key
+    from lammps_triax.runs.reuse import first_stage_key
     have = {}
     for path in sorted(out.glob("*/run.json")):
         if path.parent in todo:
             continue
         try:
-            rec = json.loads(path.read_text())
-        except (OSError, ValueError):
+            rec = RunRecord.read(path)
+        except (OSError, RunRecordError):
             continue
         if rec.get("status") == "complete" and rec.get("first_stage_key"):
-            have.setdefault(rec["first_stage_key"], path.parent)
+            have.setdefault(rec.first_stage_key, path.parent)
     found = {}
     for folder, spec in (todo.items() if have else ()):
         try:
@@ -146,11 +147,11 @@ def run_specs(specs: Sequence[RunSpec], out, jobs: int = 2, reuse: bool = True,
     return [results[f] for f in folders]
 
 
-def _record_of(spec: RunSpec, folder: Path) -> Optional[dict]:
+def _record_of(spec: RunSpec, folder: Path) -> Optional[RunRecord]:
     """run.json of ``folder`` if it holds a run of exactly ``spec`` (any status)."""
     try:
-        rec = json.loads((folder / "run.json").read_text())
-    except (OSError, ValueError):
+        rec = RunRecord.from_directory(folder)
+    except (OSError, RunRecordError):
         return None
     return rec if json.loads(json.dumps(spec.to_dict(), default=str)) == rec.get("spec") else None
 

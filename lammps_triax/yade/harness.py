@@ -41,6 +41,7 @@ import numpy as np
 from lammps_triax.lammps.mpi import lammps_module
 from lammps_triax.io import atomic_write_json, atomic_write_text
 from lammps_triax.model.specs import Output, RunSpec
+from lammps_triax.runs.record import RunRecord, read_record
 from lammps_triax.yade import mapping
 
 SCRIPT = Path(__file__).with_name("yade_triax.py")
@@ -224,17 +225,17 @@ def run_lammps_shear(spec: RunSpec, stage, restart: Path, folder: Path, remap: O
     n_prep = len(preparation_stages(spec))
     sspec = shear_spec(spec, stage, remap, every)
     key = {"spec": sspec.to_dict(), "restart": str(Path(restart).resolve())}
-    rec = folder / "run.json"
-    if rec.exists() and (folder / "history.csv").exists() and json.loads(rec.read_text()).get("key") == key:
+    rec = read_record(folder) if (folder / "history.csv").exists() else None
+    if rec is not None and rec.get("key") == key:
         return folder / "history.csv"
     plan, session = _session(sspec, folder, restart, n_prep, "yade-check shear")
     try:
         atomic_write_text(folder / "history.csv", ",".join(HISTORY_COLUMNS) + "\n")
         t0 = time.perf_counter()
         res = session.run_stage(plan.stages[-1])
-        atomic_write_json(folder / "run.json", {"key": key, "code": "lammps", "remap": sspec.numerics.remap, "dt": plan.dt,
-                                                "steps": res.steps, "wall_s": time.perf_counter() - t0,
-                                                "end_state": res.state, "history_every": sspec.output.history_every})
+        RunRecord(key=key, code="lammps", remap=sspec.numerics.remap, dt=plan.dt, steps=res.steps,
+                  wall_s=time.perf_counter() - t0, end_state=res.state,
+                  history_every=sspec.output.history_every).write(folder)
     finally:
         session.close()
     return folder / "history.csv"
