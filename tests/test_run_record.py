@@ -1,0 +1,110 @@
+"""run.json's typed record (lammps_triax.runs.record.RunRecord): the README's key table matches
+its fields, a record round-trips, the committed version-0 records read unchanged, and a damaged
+or unknown file is one clear error.  No simulation."""
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+from lammps_triax.runs.lock import RunFolderError
+from lammps_triax.runs.record import (SCHEMA_VERSION, UNSET, VERSION_KEY, RunRecord, RunRecordError,
+                                      folder_status, read_record)
+
+ROOT = Path(__file__).resolve().parents[1]
+COMMITTED = sorted((ROOT / "analysis" / "results").glob("**/run.json"))
+
+
+def readme_keys() -> list[str]:
+    """First-column keys of the README table that follows the "`run.json` keys" paragraph."""
+    lines = (ROOT / "README.md").read_text().splitlines()
+    start = next(i for i, ln in enumerate(lines) if ln.startswith("`run.json` keys"))
+    head = next(i for i in range(start, len(lines)) if lines[i].startswith("| key |"))
+    keys = []
+    for ln in lines[head + 2:]:
+        if not ln.startswith("|"):
+            break
+        m = re.match(r"\|\s*`([^`]+)`\s*\|", ln)
+        assert m, f"README run.json table row without a `key`: {ln}"
+        keys.append(m.group(1))
+    return keys
+
+
+def test_readme_table_lists_every_field_and_nothing_else():
+    keys = readme_keys()
+    fields = RunRecord.field_names() + [VERSION_KEY]
+    assert len(keys) == len(set(keys)), "a key listed twice in the README table"
+    assert not set(fields) - set(keys), f"RunRecord fields missing from the README table: {sorted(set(fields) - set(keys))}"
+    assert not set(keys) - set(fields), f"README table keys that RunRecord lacks: {sorted(set(keys) - set(fields))}"
+
+
+def test_record_round_trips(tmp_path):
+    rec = RunRecord(name="r", status="failed", reason="Lost atoms", started="2026-01-01T00:00:00",
+                    spec={"name": "r", "sample": {"seed": 3}}, seed=3, plan={"dt_s": 1e-7, "stages": []},
+                    stages=[{"index": 1, "label": "compress", "complete": True, "e": 0.61234567890123}],
+                    resumes=[], failed_stage=None, failed_step=1234, wall_s=1.5)
+    d = rec.to_dict()
+    assert d[VERSION_KEY] == SCHEMA_VERSION and list(d)[0] == VERSION_KEY
+    assert "summary" not in d and "code" not in d          # unset fields are not written
+    assert d["failed_stage"] is None and "failed_stage" in d  # None is written as null
+    assert RunRecord.from_dict(d) == rec
+    path = rec.write(tmp_path)
+    assert path == tmp_path / "run.json" and sorted(p.name for p in tmp_path.iterdir()) == ["run.json"]
+    assert json.loads(path.read_text()) == d
+    back = RunRecord.from_directory(tmp_path)
+    assert back == rec and back.to_dict() == d
+    assert back.get("summary", "none") == "none" and back.summary is UNSET and not back.is_set("summary")
+    assert folder_status(tmp_path) == "failed"
+
+
+def test_yade_harness_record_is_a_run_record(tmp_path):
+    """The cross-check's shear runs write the same record, with their engine named (``code``)."""
+    rec = RunRecord(key={"spec": {"name": "s"}, "restart": "/x/stage2_equilibrate.restart"}, code="lammps",
+                    remap="x", dt=2e-7, steps=100, wall_s=0.5, end_state={"q": 1.0}, history_every=10)
+    rec.write(tmp_path)
+    d = json.loads((tmp_path / "run.json").read_text())
+    assert set(d) == {VERSION_KEY, "key", "code", "remap", "dt", "steps", "wall_s", "end_state", "history_every"}
+    assert read_record(tmp_path) == rec and read_record(tmp_path / "none") is None
+
+
+@pytest.mark.skipif(not COMMITTED, reason="no committed run folders")
+def test_committed_version0_records_read_unchanged():
+    """analysis/results/**/run.json predate record_version (version 0): every one reads, and
+    writing it again changes nothing but the added version key."""
+    assert len(COMMITTED) >= 10
+    for path in COMMITTED:
+        raw = json.loads(path.read_text())
+        assert VERSION_KEY not in raw, f"{path}: expected a version-0 record"
+        rec = RunRecord.read(path)
+        out = rec.to_dict()
+        assert out.pop(VERSION_KEY) == SCHEMA_VERSION
+        assert out == raw, path
+        assert rec.status == "complete" and rec.stages and rec.spec["name"] == rec.name
+    assert folder_status(COMMITTED[0].parent) == "complete"
+
+
+@pytest.mark.parametrize("text, match", [
+    ('{"name": "r", "status": "compl', r"is not valid JSON \(.*line 1\): a damaged run record"),
+    ('[1, 2]', r"is not a run record \(a JSON list, not an object\)"),
+    ('{"name": "r", "colour": "red"}', r"unknown keys: colour"),
+    (f'{{"{VERSION_KEY}": {SCHEMA_VERSION + 1}, "name": "r"}}', r"newer than this lammps_triax"),
+    (f'{{"{VERSION_KEY}": "one"}}', r"bad record_version"),
+    ('{"status": "done"}', r"unknown status 'done'"),
+    ('{"stages": {"1": {}}}', r"stages is not a JSON array"),
+])
+def test_damaged_or_unknown_file_is_one_clear_error(tmp_path, text, match):
+    (tmp_path / "run.json").write_text(text)
+    with pytest.raises(RunRecordError, match=match) as err:
+        RunRecord.from_directory(tmp_path)
+    msg = str(err.value)
+    assert "\n" not in msg and str(tmp_path / "run.json") in msg
+    assert isinstance(err.value, RunFolderError)       # the CLI prints it as one line, exit 1
+    assert folder_status(tmp_path) == "empty"
+
+
+def test_report_of_damaged_record_is_one_line(tmp_path):
+    from lammps_triax.report.runs import ReportError, read_run
+    (tmp_path / "run.json").write_text("{")
+    with pytest.raises(ReportError, match="not valid JSON") as err:
+        read_run(tmp_path)
+    assert "\n" not in str(err.value)
