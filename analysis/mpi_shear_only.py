@@ -11,7 +11,6 @@ for both and the paired differences (mean ± se over seeds); writes OUT/mpi_shea
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import subprocess
 import sys
@@ -21,6 +20,7 @@ import numpy as np
 import pandas as pd
 
 from lammps_triax.lammps.mpi import mpi_env, mpirun_executable
+from lammps_triax.runs.record import RunRecord
 from mpi_vs_serial import figures      # the same figures as the whole-deck comparison
 
 PROGRAM = """name = "m"
@@ -65,9 +65,8 @@ def main(argv=None) -> int:
         if not par.exists():
             shutil.copytree(serial, par)
             pdir = par / run_dir.relative_to(serial)
-            rec = json.loads((pdir / "run.json").read_text())
-            rec.update(status="failed", reason="shear stage to be redone on 2 ranks", stages=rec["stages"][:2])
-            (pdir / "run.json").write_text(json.dumps(rec, indent=1))
+            rec = RunRecord.from_directory(pdir)
+            rec.replace(status="failed", reason="shear stage to be redone on 2 ranks", stages=rec.stages[:2]).write(pdir)
             (pdir / "stage3_drained.restart").unlink(missing_ok=True)
             run([mpirun_executable(), "-np", "2", sys.executable, "-m", "lammps_triax", "run", str(prog), "--out",
                  str(par), "--resume", "--quiet"], env=mpi_env())

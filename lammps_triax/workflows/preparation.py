@@ -36,7 +36,6 @@ import json
 import math
 import os
 import warnings
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional
@@ -45,6 +44,7 @@ from lammps_triax.model.invariants import relative_density, void_ratio_at_rd
 from lammps_triax.io import atomic_write_json, atomic_write_text, read_json
 from lammps_triax.model.specs import Compress, RunSpec
 from lammps_triax.model.validation import SpecError, to_dict
+from lammps_triax.runs.lock import FileLock
 
 #: bump when the way a compression is run changes (invalidates every cache entry)
 METHOD_VERSION = 1
@@ -146,7 +146,7 @@ class Store:
 
     def _update(self, change: Callable[[dict], None]) -> None:
         self.dir.mkdir(parents=True, exist_ok=True)
-        with file_lock(self.dir / f"prep-{self.key}.lock"):
+        with FileLock(self.dir / f"prep-{self.key}.lock").held_for_block():
             self.data = self._read()
             change(self.data)
             atomic_write_json(self.path, self.data)
@@ -170,18 +170,6 @@ class Store:
     def run_dir(self, mu: float, pressures) -> Path:
         tag = "_".join(f"{p / 1e3:g}" for p in pressures)
         return self.dir / "runs" / self.key / f"mu{mu:.6g}_p{tag}kPa"
-
-
-@contextmanager
-def file_lock(path: Path):
-    """An exclusive advisory lock (fcntl) held for the block; waits for another holder."""
-    import fcntl
-    with open(path, "a") as f:
-        fcntl.flock(f, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(f, fcntl.LOCK_UN)
 
 
 # -- compressions ----------------------------------------------------------------------------
@@ -214,7 +202,7 @@ def compress_series(spec: RunSpec, mu: float, pressures, store: Store, say: Call
     folder = store.run_dir(mu, pressures)
     folder.parent.mkdir(parents=True, exist_ok=True)
     # one process compresses, another that needs the same series waits and then reads it
-    with file_lock(folder.parent / f"{folder.name}.lock"):
+    with FileLock(folder.parent / f"{folder.name}.lock").held_for_block():
         rows = store.find(mu, pressures)
         if rows is not None:
             return rows
