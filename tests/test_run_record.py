@@ -108,3 +108,36 @@ def test_report_of_damaged_record_is_one_line(tmp_path):
     with pytest.raises(ReportError, match="not valid JSON") as err:
         read_run(tmp_path)
     assert "\n" not in str(err.value)
+
+
+@pytest.mark.skipif(not COMMITTED, reason="no committed run folders")
+def test_reuse_keys_keep_the_values_committed_runs_recorded():
+    """first_stage_key and same_run_key give the values the committed runs were matched by, so
+    existing run folders and caches stay valid (the keys' values must never change silently)."""
+    import warnings
+    from lammps_triax.lammps.plan import build_plan
+    from lammps_triax.model.specs import run_spec_from_dict
+    from lammps_triax.runs.reuse import first_stage_key, same_run_key
+    rec = RunRecord.read(COMMITTED[0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert first_stage_key(build_plan(run_spec_from_dict(rec.spec))) == rec.first_stage_key
+    copies = [(p, RunRecord.read(p)) for p in COMMITTED if RunRecord.read(p).is_set("copied_from")]
+    assert copies, "no copied run among the committed ones"
+    for path, copy in copies:
+        src = path.parents[2] / Path(copy.copied_from).parent.name / Path(copy.copied_from).name
+        assert same_run_key(RunRecord.from_directory(src).spec) == same_run_key(copy.spec), path
+        assert same_run_key(copy.spec) != same_run_key(dict(copy.spec, sample={**copy.spec["sample"], "seed": -1}))
+
+
+def test_one_lock_primitive_for_run_folders_and_the_cache(tmp_path):
+    from lammps_triax.runs.lock import FileLock, RunLock
+    with FileLock(tmp_path / "cache.lock").held_for_block() as held:
+        assert held.held and FileLock(tmp_path / "cache.lock").is_locked()
+        assert FileLock(tmp_path / "cache.lock").acquire(wait=False) is False
+        assert "process" in FileLock(tmp_path / "cache.lock").holder()
+    assert not FileLock(tmp_path / "cache.lock").is_locked()
+    with RunLock(tmp_path):
+        with pytest.raises(RunFolderError, match="in use by process"):
+            RunLock(tmp_path).acquire()
+    assert not RunLock(tmp_path).is_locked()
