@@ -5,7 +5,6 @@
 """
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 from lammps_triax.io import atomic_write_text
@@ -32,25 +31,4 @@ def make_report(paths, out, lab_dir=None, say=print) -> dict:
     return {"kind": kind, "study": study, "claims": claims_path}
 
 
-def _cli(args) -> int:
-    res = make_report(args.run_folders, args.out, args.lab_dir,
-                      say=lambda s: print(s, file=sys.stderr))
-    for p in res["kind"]:
-        print(p)
-    for num, (p, missing) in res["study"].items():
-        print(p if p else f"Figure {num}: not drawn (missing: {', '.join(missing)})")
-    print(res["claims"])
-    return 0
-
-
-def add_cli(subparsers) -> None:
-    p = subparsers.add_parser("report", help="the study's figures (4.1-4.13, and by kind) with lab curves, and "
-                                             "claims.md, from finished run folders")
-    p.add_argument("run_folders", type=Path, nargs="+",
-                   help="run folders, or folders of them (a program's, a whole --out of lammps-triax run)")
-    p.add_argument("--out", type=Path, required=True, help="folder for the PNGs and claims.md")
-    p.add_argument("--lab-dir", type=Path, default=None, help="KFS lab data folder (default ../shared/kfsdb)")
-    p.set_defaults(func=_cli)
-
-
-__all__ = ["ReportError", "RunSet", "make_report", "add_cli"]
+__all__ = ["ReportError", "RunSet", "make_report"]

@@ -244,25 +244,3 @@ def run_deck(folder, np: int = 1, timeout: Optional[float] = None, deck: str = D
     if np > 1:
         cmd = [mpirun_executable(), "-np", str(np)] + cmd
     return subprocess.run(cmd, cwd=folder, env=mpi_env(), capture_output=True, text=True, timeout=timeout)
-
-
-def add_cli(sub) -> None:
-    e = sub.add_parser("export", help="write self-contained LAMMPS decks (one folder per run)")
-    e.add_argument("program", type=Path)
-    e.add_argument("--out", type=Path, required=True, help="deck folder")
-    e.add_argument("--prepare-serial", action="store_true",
-                   help="also write prep.lmp (preparation, serial) and shear.lmp (the rest, for mpirun) per run")
-    e.add_argument("--force", action="store_true", help="export over deck folders that hold results (removes them)")
-    e.set_defaults(func=lambda a: print("\n".join(str(p) for p in export_program(a.program, a.out,
-                                                                                  a.prepare_serial, a.force))) or 0)
-    c = sub.add_parser("collect", help="turn a finished deck folder into run folders")
-    c.add_argument("deck_dir", type=Path)
-
-    def _collect(a):
-        bad = 0
-        for p in collect(a.deck_dir):
-            rec = read_json(p)
-            print(f"{p.parent}: {rec['status']}" + (f" — {rec['reason']}" if rec["reason"] else ""))
-            bad += rec["status"] != "complete"
-        return 1 if bad else 0
-    c.set_defaults(func=_collect)

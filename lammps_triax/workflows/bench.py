@@ -469,34 +469,3 @@ def _print_per_step(r: dict) -> None:
     if "lammps_over_yade" in r:
         print(f"per-step: lammps_triax deck / YADE = {r['lammps_over_yade']:.2f}, driver / YADE = {r['driver_over_yade']:.2f}")
     print(f"per-step: driver overhead vs deck = {100 * r['driver_overhead']:+.1f} %")
-
-
-def check_bench_args(a) -> None:
-    """``bench`` counts: positive, before anything runs."""
-    from lammps_triax.model.validation import SpecError
-    for key, v in (("--steps", a.steps), ("--repeats", a.repeats), ("--jobs", a.jobs)):
-        if v < 1:
-            raise SpecError(f"{key} {v}: give at least 1")
-    if a.inertial_number is not None and not a.inertial_number > 0:
-        raise SpecError(f"--inertial-number {a.inertial_number:g}: give a positive number")
-
-
-def add_cli(sub) -> None:
-    b = sub.add_parser("bench", help="benchmarks (per-step cost vs YADE, scaling, time to solution); writes bench.json")
-    b.add_argument("--out", type=Path, default=Path("analysis/bench"))
-    b.add_argument("--sections", nargs="*", default=["per_step", "scaling"], choices=["per_step", "profile", "scaling", "tts", "sweep_scaling"])
-    b.add_argument("--steps", type=int, default=20000)
-    b.add_argument("--repeats", type=int, default=3)
-    b.add_argument("--programs", nargs="*", type=Path, default=None,
-                   help="programs (files or folders) for the time-to-solution section, run as one command")
-    b.add_argument("--jobs", type=int, default=2,
-                   help="workers of the time-to-solution run; the sweep scaling runs on 1 .. JOBS local workers")
-    from lammps_triax.workflows.executor import add_scheduler_option
-    add_scheduler_option(b)
-    b.add_argument("--neigh", nargs="+", default=["nsq", "bin"], choices=["nsq", "bin"],
-                   help="neighbour-list styles of the scaling section")
-    b.add_argument("--inertial-number", type=float, default=None, help="time-to-solution runs at this target I")
-    b.add_argument("--fast", action="store_true", help="time-to-solution runs with 'run --fast' (the checked I)")
-    b.set_defaults(func=lambda a: check_bench_args(a) or run_bench(a.out, a.sections, a.steps, a.repeats, a.programs,
-                                                                   a.jobs, a.neigh, a.inertial_number, a.fast,
-                                                                   a.scheduler) and 0)
