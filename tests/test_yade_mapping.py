@@ -19,6 +19,7 @@ except ImportError:  # not installed: run from the checkout
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from lammps_triax.yade import mapping
     from lammps_triax.yade import yade_triax
+from lammps_triax.model.contact import wall_normal_stiffness   # the one wall law, both codes (Ec, Ew, r)
 
 SCRIPT = Path(mapping.__file__).with_name("yade_triax.py")
 YADE = shutil.which("yade")
@@ -80,12 +81,12 @@ def test_wall_params():
     w = mapping.yade_wall_params(MAT["Ec"], MAT["nu_c"], MAT["rho"], mu_wall=0.0)
     assert w["frictionAngle"] == 0.0 and w["momentRotationLaw"] is False
     r = 1e-3
-    assert mapping.wall_normal_stiffness(MAT["Ec"], r) == pytest.approx(MAT["Ec"] * r)
-    assert mapping.wall_normal_stiffness(MAT["Ec"], r, 1e6 * MAT["Ec"]) == pytest.approx(
+    assert wall_normal_stiffness(MAT["Ec"], MAT["Ec"], r) == pytest.approx(MAT["Ec"] * r)
+    assert wall_normal_stiffness(MAT["Ec"], 1e6 * MAT["Ec"], r) == pytest.approx(
         2 * MAT["Ec"] * r, rel=1e-5)
     # same number as Ip2's Kn with Da = Db = r
     y = mapping.yade_phys(mapping.yade_material_params(**MAT), r, w, r)
-    assert y["kn"] == pytest.approx(mapping.wall_normal_stiffness(MAT["Ec"], r), rel=1e-14)
+    assert y["kn"] == pytest.approx(wall_normal_stiffness(MAT["Ec"], w["young"], r), rel=1e-14)
 
 
 # ----------------------------------------------------------------------------- pure job helpers

@@ -55,7 +55,9 @@ that is exact except during the first steps of a contact's life (see ``yade_tria
 
 Walls (``Ig2_Box_Sphere_ScGeom6D``) set radius1 = radius2 = r (the sphere radius), so a wall
 material of modulus Ew gives kn_wall = 2 Ec Ew r/(Ec + Ew): Ew = Ec gives Ec r (a sphere against
-its own twin); the infinite-radius limit of the sphere law, 2 Ec r, needs Ew -> ∞.
+its own twin); the infinite-radius limit of the sphere law, 2 Ec r, needs Ew -> ∞.  That is
+:func:`lammps_triax.model.contact.wall_normal_stiffness` (Ec, Ew, r), the LAMMPS side's wall law
+(not imported here: this module stays standard-library only, ``yade_triax.py`` loads it by path).
 """
 from __future__ import annotations
 
@@ -172,9 +174,3 @@ def native_roll_cap_error(size_ratio: float) -> float:
     if size_ratio < 1:
         raise ValueError("size_ratio is r_max/r_min >= 1")
     return (size_ratio - 1.0) / (size_ratio + 1.0)
-
-
-def wall_normal_stiffness(Ec: float, r: float, young_wall: float | None = None) -> float:
-    """kn of a sphere-wall contact in YADE: 2 Ec Ew r/(Ec + Ew) (Ig2_Box_Sphere sets both radii r)."""
-    Ew = Ec if young_wall is None else young_wall
-    return 2.0 * Ec * Ew * r / (Ec + Ew)
