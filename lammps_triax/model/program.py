@@ -15,7 +15,7 @@ unless the run gives ``stage_overrides``, a table of ``{index = {key = value}}``
     eps_a_end = 0.10
     [[runs]]
     name = "loose"
-    sample = { mu_prep = 0.51 }
+    sample = { mu_prep = 0.51 }     # the loosest preparation (model.constants.MU_LOOSE)
 
 ``seeds = [1, 2, 3]`` in the base or a run repeats it once per seed (names get ``_s<seed>``).
 """

@@ -13,10 +13,6 @@ from typing import Literal, Optional, Union
 from lammps_triax.model.rates import VERIFIED_I, VERIFIED_KINDS, inertial_number, rate_for_inertial_number
 from lammps_triax.model.validation import SpecError, build, check_range, to_dict
 
-#: the lab limits of Karlsruhe fine sand (DIN 18126), for reference only: DEM relative
-#: density is measured against the DEM's own limit void ratios.
-KFS_EMIN, KFS_EMAX = 0.677, 1.054
-
 #: stresses a spec may ask for (Pa): below 1 kPa is almost surely a value meant in kPa
 P_MIN, P_MAX = 1e3, 1e9
 #: what the range messages add, since the likeliest mistake is a unit

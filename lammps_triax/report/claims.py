@@ -19,6 +19,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
+from lammps_triax.model.constants import LIMIT_P_KPA, MU_DENSE, MU_LOOSE
 from lammps_triax.report import measures as M
 from lammps_triax.report.figures import (CYCLIC_SERIES, DENSITY_SERIES, DP, DRAINED_SERIES, PERIODIC_SERIES, PRESSURE_SERIES, LabCurves,
                       curve)
@@ -530,7 +531,7 @@ def markdown(rows: list[Claim], runs: RunSet) -> str:
         if lim:
             lims.setdefault(r.boundary, lim)
     lines += ["", "## DEM limits", "", "RD of the DEM samples is (e_max − e0)/(e_max − e_min) with these limits at "
-              "100 kPa (μ_prep 0 and 0.51, lammps_triax.workflows.preparation): "
+              f"{LIMIT_P_KPA:g} kPa (μ_prep {MU_DENSE:g} and {MU_LOOSE:g}, lammps_triax.workflows.preparation): "
               + "; ".join(f"{b}: e_min {a:.4f}, e_max {c:.4f}" for b, (a, c) in sorted(lims.items()))
               + ". The study's rigid-wall limits: e_min 0.65, e_max 0.88 (its Table 3.7)."]
     lines += ["", "## Runs and rates", "", "| run | status | boundary | p′0 [kPa] | e0 | RD | shear | rate [1/s] | I | checked |",

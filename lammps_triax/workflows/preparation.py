@@ -2,9 +2,10 @@
 
 Limit void ratios (the study, §3.2.4): the run's own cloud (same grading, boundary, size and
 seed) compressed isotropically to p_lim = 100 kPa with μ_prep = 0 gives the densest state,
-e_min, with μ_prep = 0.51 (27°) the loosest, e_max.  Compression curves (§3.2.5): the same two
-samples compressed further, 100 → 150 → 200 → 300 → 400 kPa, one compress stage per pressure
-with the preparation friction kept (:func:`limits`, ``lammps-triax limits``).
+e_min, with μ_prep = 0.51 (27°) the loosest, e_max (the three numbers: lammps_triax.model.constants).
+Compression curves (§3.2.5): the same two samples compressed further, 100 → 150 → 200 → 300 →
+400 kPa, one compress stage per pressure with the preparation friction kept (:func:`limits`,
+``lammps-triax limits``).
 
 Relative density against these limits (§3.2.6, invariants.relative_density):
 
@@ -41,6 +42,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional
 
+from lammps_triax.model.constants import LIMIT_P_KPA, MU_DENSE, MU_LOOSE
 from lammps_triax.model.invariants import relative_density, void_ratio_at_rd
 from lammps_triax.io import atomic_write_json, read_json
 from lammps_triax.model.specs import Compress, RunSpec
@@ -60,10 +62,10 @@ class PreparationError(SpecError):
 class LimitSettings:
     """How the limit void ratios and compression curves are defined (the study's choices)."""
 
-    p: float = 100e3                     # Pa: pressure of e_min and e_max
-    mu_dense: float = 0.0                # μ_prep of the densest state (e_min)
-    mu_loose: float = 0.51               # μ_prep of the loosest state (e_max), tan 27°
-    curve: tuple = (100e3, 150e3, 200e3, 300e3, 400e3)   # Pa: compression curve pressures
+    p: float = LIMIT_P_KPA * 1e3         # Pa: pressure of e_min and e_max (100 kPa)
+    mu_dense: float = MU_DENSE           # μ_prep of the densest state (e_min), 0
+    mu_loose: float = MU_LOOSE           # μ_prep of the loosest state (e_max), 0.51 = tan 27°
+    curve: tuple = (LIMIT_P_KPA * 1e3, 150e3, 200e3, 300e3, 400e3)   # Pa: compression curve pressures
 
 
 @dataclass
@@ -281,7 +283,7 @@ def _mu_of_t(t: float, mu_max: float) -> float:
 
 
 def calibrate(spec: RunSpec, target_rd: Optional[float] = None, target_e0: Optional[float] = None,
-              mu_max: float = 0.51, tol_rd: float = 0.02, max_iter: int = 12, cache_dir=None,
+              mu_max: float = MU_LOOSE, tol_rd: float = 0.02, max_iter: int = 12, cache_dir=None,
               settings: LimitSettings = LimitSettings(), say: Callable = lambda s: None,
               check_only: bool = False) -> Optional[Calibration]:
     """μ_prep in [0, mu_max] whose compression to p′0 gives the target RD (or e0) within ±tol_rd.
@@ -354,7 +356,7 @@ def calibrate(spec: RunSpec, target_rd: Optional[float] = None, target_e0: Optio
     return cal
 
 
-def shared_compressions(spec: RunSpec, mu_max: float = 0.51,
+def shared_compressions(spec: RunSpec, mu_max: float = MU_LOOSE,
                         settings: LimitSettings = LimitSettings()) -> list[tuple[float, list]]:
     """(μ, pressures) that every density calibration of this run's cloud needs, whatever its
     target: the two limit states at settings.p and the two ends of the μ range at p′0 (the order
