@@ -32,8 +32,16 @@ from lammps_triax.model.specs import RunSpec
 from lammps_triax.model.validation import SpecError
 
 DT_MAX_FACTOR = 0.5
-HISTORY_COLUMNS = ("step", "time_s", "stage", "eps_a", "eps_v", "e", "p_kPa", "q_kPa", "sxx_kPa", "syy_kPa",
-                   "szz_kPa", "Z", "Zm", "I", "ub", "du_kPa", "r_u", "Z_inner", "e_inner")
+#: the columns of history.csv, each with the LAMMPS print expression of its value (templates/macros.j2,
+#: history_row, joins them with commas); None: the template fills it in (stage: the stage's label; du_kPa
+#: and r_u: the pore-pressure columns of the constant-volume stages, "nan" elsewhere)
+HISTORY_FIELDS = (("step", "$(step)"), ("time_s", "$(time:%.10g)"), ("stage", None),
+                  ("eps_a", "$(v_eps_a:%.10g)"), ("eps_v", "$(v_eps_v:%.10g)"), ("e", "$(v_e:%.10g)"),
+                  ("p_kPa", "$(v_p/1000:%.10g)"), ("q_kPa", "$(v_q/1000:%.10g)"), ("sxx_kPa", "$(v_sxx/1000:%.10g)"),
+                  ("syy_kPa", "$(v_syy/1000:%.10g)"), ("szz_kPa", "$(v_szz/1000:%.10g)"), ("Z", "$(v_Z:%.8g)"),
+                  ("Zm", "$(v_Zm:%.8g)"), ("I", "$(v_I:%.6g)"), ("ub", "$(v_ub:%.6g)"), ("du_kPa", None),
+                  ("r_u", None), ("Z_inner", "$(v_Z_inner:%.8g)"), ("e_inner", "$(v_e_inner:%.10g)"))
+HISTORY_COLUMNS = tuple(name for name, _ in HISTORY_FIELDS)
 
 
 #: stage-end state recorded in run.json (LAMMPS equal-style variables of setup.lmp.j2)
@@ -106,6 +114,7 @@ class RunPlan:
             # driver's callback (fix external); render_deck switches to atom-style variables
             "affine_forces": "callback",
             "columns": HISTORY_COLUMNS,
+            "history_fields": HISTORY_FIELDS,
             "state_vars": STATE_VARS,
             "n": self.n,
             "restart_file": None,
