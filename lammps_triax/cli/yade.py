@@ -1,10 +1,10 @@
 """``lammps-triax yade-check``: a program run in LAMMPS and YADE from the same packing, compared; the work
-is in :mod:`lammps_triax.yade.harness`."""
+is in :mod:`lammps_triax.yade.check`."""
 from __future__ import annotations
 
 from pathlib import Path
 
-from lammps_triax.yade.harness import yade_check
+from lammps_triax.yade.check import yade_check
 
 
 def _cli(args) -> int:

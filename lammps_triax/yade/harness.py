@@ -1,6 +1,7 @@
 """YADE cross-check harness: the same packing and contact law in LAMMPS and YADE, curve by curve.
 
-The chain (``lammps-triax yade-check PROGRAM --out DIR``), for every run of the program:
+The chain (``lammps-triax yade-check PROGRAM --out DIR``, :mod:`lammps_triax.yade.check`), for every run
+of the program:
 
 1. LAMMPS prepares the sample as the run says (its stages before the first shear stage:
    compress, equilibrate), in ``DIR/<run>/prep``;
@@ -337,14 +338,7 @@ def check_run(spec: RunSpec, out: Path, remaps: tuple = (), yade: bool = True, p
     return results
 
 
-# ----------------------------------------------------------------------------- the command
-
-def _with_eps_end(spec: RunSpec, eps_end: Optional[float]) -> RunSpec:
-    if eps_end is None:
-        return spec
-    stages = tuple(dataclasses.replace(st, eps_a_end=eps_end) if st.kind in SHEAR_KINDS else st for st in spec.stages)
-    return spec.replace(stages=stages)
-
+# ----------------------------------------------------------------------------- the comparison
 
 def compare_results(results: list[CheckResult], out: Path) -> tuple[Path, Path, list[Path]]:
     """Table (CSV + markdown) and one overlay figure per run and shear stage."""
@@ -362,36 +356,3 @@ def compare_results(results: list[CheckResult], out: Path) -> tuple[Path, Path, 
     tab.to_csv(csv_path, index=False)
     atomic_write_text(md_path, compare.markdown(tab))
     return csv_path, md_path, figs
-
-
-def yade_check(program, out, only=None, remaps: tuple = (), eps_end: Optional[float] = None, yade: bool = True,
-               progress: bool = True, from_yade_packing: bool = False) -> tuple[Path, Path, list[Path]]:
-    """``lammps-triax yade-check``: every run of ``program`` in LAMMPS and YADE from the same state
-    (``from_yade_packing``: each run starts from its cloud compressed in YADE, see packing_check)."""
-    from lammps_triax.model.program import load_program
-    prog = load_program(program)
-    runs = [r for r in prog.runs if not only or r.name in only]
-    if not runs:
-        raise FileNotFoundError(f"no run named {', '.join(only or [])} in {program}")
-    if any(r.sample.target_rd is not None or r.sample.target_e0 is not None for r in runs):
-        from lammps_triax.workflows.preparation import resolve_targets
-        runs = [resolve_targets(r, cache_dir=Path(out) / "_preparation", say=print) for r in runs]
-    if yade and yade_executable() is None:
-        raise FileNotFoundError("yade is not installed (apt-get install -y yade); --no-yade runs LAMMPS only")
-    base = Path(out) / prog.name
-    results = []
-    for spec in runs:
-        spec = _with_eps_end(spec, eps_end)
-        if not shear_stages(spec):
-            print(f"{spec.name}: no drained or undrained stage, skipped")
-            continue
-        if from_yade_packing:
-            from lammps_triax.yade.packing_check import with_yade_packing
-            if progress:
-                print(f"{spec.name}: compressing its cloud in YADE and exporting the packing ...", flush=True)
-            spec = with_yade_packing(spec, base / spec.name / "yade_packing")
-        if progress:
-            print(f"{spec.name}: preparing in LAMMPS, then shearing in LAMMPS and YADE ...", flush=True)
-        results += check_run(spec, base / spec.name, remaps=remaps, yade=yade, progress=progress,
-                             cache_dir=Path(out) / "_preparation")
-    return compare_results(results, base)
