@@ -1,8 +1,12 @@
 """The package's import graph: which lammps_triax module imports which, at module level and inside
 functions, and the cycles they make.
 
-    python3 analysis/import_graph.py            # summary: modules, lines, local imports, cycles
+    python3 analysis/import_graph.py            # summary: modules, lines, local imports, cycles, back-edges,
+                                                #   then every module with its lines, by package
     python3 analysis/import_graph.py --edges    # + every edge (local ones marked)
+
+tests/test_import_graph.py loads this file and asserts on the same functions (no back-edge, no cycle,
+``import lammps`` only in lammps_triax/lammps/, no module over 600 lines but the YADE job script).
 
 The redesign issue asks for its numbers before and after: a function-local import of another
 lammps_triax module usually hides a cycle that a module-level import would make visible.
@@ -129,12 +133,41 @@ def group(mod: str) -> str:
     return ".".join(mod.split(".")[:2])
 
 
+def module_lines() -> dict[str, int]:
+    """Every module of the package with its number of lines."""
+    return {module_name(p): len(p.read_text().splitlines()) for p in sorted(PACKAGE.rglob("*.py"))}
+
+
+def back_edges(edges) -> list[tuple[str, str]]:
+    """(importer, imported) where a lower layer imports a higher one."""
+    return sorted({(a, b) for a, b, _ in edges if layer(a) < layer(b)})
+
+
+def package_cycles(edges) -> list[list[str]]:
+    """Cycles between sub-packages (top-level modules and sub-packages of lammps_triax)."""
+    return cycles([(group(a), group(b), loc) for a, b, loc in edges if group(a) != group(b)])
+
+
+def module_table(lines: dict[str, int]) -> list[str]:
+    """One line per module, sorted by package (the package's __init__ first), with its lines and each
+    package's total: the table the notes list."""
+    by = defaultdict(list)
+    for m, n in lines.items():
+        by[group(m)].append((m, n))
+    out = []
+    for g in sorted(by, key=lambda g: (layer(g + ".x") if g != "lammps_triax" else -1, g)):
+        rows = sorted(by[g], key=lambda mn: (mn[0] != g, mn[0]))
+        out.append(f"{g}  ({len(rows)} modules, {sum(n for _, n in rows)} lines)")
+        out += [f"  {n:6d}  {m}" for m, n in rows]
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--edges", action="store_true")
     args = ap.parse_args()
     files = sorted(PACKAGE.rglob("*.py"))
-    lines = {module_name(p): len(p.read_text().splitlines()) for p in files}
+    lines = module_lines()
     edges = import_edges()
     local = [e for e in edges if e[2]]
     print(f"{len(files)} modules, {sum(lines.values())} lines; largest:")
@@ -145,16 +178,18 @@ def main() -> None:
     print(f"{len(comps)} import cycles (strongly connected components):")
     for c in comps:
         print("  " + " <-> ".join(c))
-    grouped = [(group(a), group(b), loc) for a, b, loc in edges if group(a) != group(b)]
-    gcomps = cycles(grouped)
+    gcomps = package_cycles(edges)
     print(f"{len(gcomps)} cycles between sub-packages:")
     for c in gcomps:
         print("  " + " <-> ".join(c))
-    back = sorted({(a, b) for a, b, _ in edges if layer(a) < layer(b)})
+    back = back_edges(edges)
     print(f"{len(back)} back-edges (a lower layer importing a higher one; layers: "
           + " < ".join(n for n, _ in LAYERS) + "):")
     for a, b in back:
         print(f"  {a} -> {b}")
+    print("modules by package (layers lowest first), lines:")
+    for row in module_table(lines):
+        print("  " + row)
     if args.edges:
         for a, b, loc in sorted(set(edges)):
             print(f"{a} -> {b}{'   (local)' if loc else ''}")
