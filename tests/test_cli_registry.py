@@ -56,10 +56,11 @@ def test_command_module_import_error_is_loud(monkeypatch, module):
 
 
 @pytest.mark.parametrize("library", ["lammps_triax.runs.export", "lammps_triax.workflows.preparation",
-                                     "lammps_triax.yade.harness", "lammps_triax.workflows.bench",
+                                     "lammps_triax.yade.check", "lammps_triax.workflows.bench",
                                      "lammps_triax.discrepancy.pipeline", "lammps_triax.report"])
 def test_library_import_error_is_loud(monkeypatch, library):
-    """The modules the old registry imported with ImportError swallowed: broken, the CLI now fails."""
+    """The library modules the command modules import (those the old registry imported with ImportError
+    swallowed; yade-check's now in yade/check.py): broken, the CLI now fails."""
     with pytest.raises(ImportError):
         _reimport_cli(monkeypatch, library)
 
