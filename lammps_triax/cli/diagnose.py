@@ -6,10 +6,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from lammps_triax.discrepancy.mechanisms import MECHANISMS, library_table, runnable
+from lammps_triax.discrepancy.options import Options, default
+from lammps_triax.discrepancy.study import diagnose
+from lammps_triax.workflows.executor import add_scheduler_option
+
 
 def _diagnose(args) -> int:
-    from lammps_triax.discrepancy.options import Options
-    from lammps_triax.discrepancy.study import diagnose
     opts = Options(tests=args.tests, calibrate=args.calibrate, seeds=tuple(args.seeds),
                    signature_seeds=tuple(args.signature_seeds) if args.signature_seeds else None,
                    calibration_seeds=tuple(args.calibration_seeds) if args.calibration_seeds else None,
@@ -26,7 +29,6 @@ def _diagnose(args) -> int:
 
 
 def _mechanisms(args) -> int:
-    from lammps_triax.discrepancy.mechanisms import MECHANISMS, library_table
     if args.json:
         print(json.dumps([m.describe() for m in MECHANISMS.values()], indent=1))
     else:
@@ -36,9 +38,6 @@ def _mechanisms(args) -> int:
 
 def register(sub) -> None:
     """Add the ``diagnose`` and ``mechanisms`` sub-commands to ``sub`` (argparse sub-parsers)."""
-    from lammps_triax.discrepancy.mechanisms import runnable
-    from lammps_triax.discrepancy.options import default
-    from lammps_triax.workflows.executor import add_scheduler_option
     d = sub.add_parser("diagnose", help="compare with measured tests, name the cause, extend, calibrate, measure the gain")
     d.add_argument("measured_dir", type=Path, help="tidy KFS-layout folder (tests.csv) or folder of .dat files")
     d.add_argument("--baseline", type=Path, required=True, help="program (TOML) of the baseline model")

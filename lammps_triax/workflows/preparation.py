@@ -2,9 +2,10 @@
 
 Limit void ratios (the study, §3.2.4): the run's own cloud (same grading, boundary, size and
 seed) compressed isotropically to p_lim = 100 kPa with μ_prep = 0 gives the densest state,
-e_min, with μ_prep = 0.51 (27°) the loosest, e_max.  Compression curves (§3.2.5): the same two
-samples compressed further, 100 → 150 → 200 → 300 → 400 kPa, one compress stage per pressure
-with the preparation friction kept (:func:`limits`, ``lammps-triax limits``).
+e_min, with μ_prep = 0.51 (27°) the loosest, e_max (the three numbers: lammps_triax.model.constants).
+Compression curves (§3.2.5): the same two samples compressed further, 100 → 150 → 200 → 300 →
+400 kPa, one compress stage per pressure with the preparation friction kept (:func:`limits`,
+``lammps-triax limits``).
 
 Relative density against these limits (§3.2.6, invariants.relative_density):
 
@@ -40,8 +41,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional
 
+from lammps_triax.model.constants import LIMIT_P_KPA, MU_DENSE, MU_LOOSE
 from lammps_triax.model.invariants import relative_density, void_ratio_at_rd
-from lammps_triax.io import atomic_write_json, atomic_write_text, read_json
+from lammps_triax.io import atomic_write_json, read_json
 from lammps_triax.model.specs import Compress, RunSpec
 from lammps_triax.model.validation import SpecError, to_dict
 from lammps_triax.runs.lock import FileLock
@@ -60,10 +62,10 @@ class PreparationError(SpecError):
 class LimitSettings:
     """How the limit void ratios and compression curves are defined (the study's choices)."""
 
-    p: float = 100e3                     # Pa: pressure of e_min and e_max
-    mu_dense: float = 0.0                # μ_prep of the densest state (e_min)
-    mu_loose: float = 0.51               # μ_prep of the loosest state (e_max), tan 27°
-    curve: tuple = (100e3, 150e3, 200e3, 300e3, 400e3)   # Pa: compression curve pressures
+    p: float = LIMIT_P_KPA * 1e3         # Pa: pressure of e_min and e_max (100 kPa)
+    mu_dense: float = MU_DENSE           # μ_prep of the densest state (e_min), 0
+    mu_loose: float = MU_LOOSE           # μ_prep of the loosest state (e_max), 0.51 = tan 27°
+    curve: tuple = (LIMIT_P_KPA * 1e3, 150e3, 200e3, 300e3, 400e3)   # Pa: compression curve pressures
 
 
 @dataclass
@@ -269,7 +271,7 @@ def _mu_of_t(t: float, mu_max: float) -> float:
 
 
 def calibrate(spec: RunSpec, target_rd: Optional[float] = None, target_e0: Optional[float] = None,
-              mu_max: float = 0.51, tol_rd: float = 0.02, max_iter: int = 12, cache_dir=None,
+              mu_max: float = MU_LOOSE, tol_rd: float = 0.02, max_iter: int = 12, cache_dir=None,
               settings: LimitSettings = LimitSettings(), say: Callable = lambda s: None,
               check_only: bool = False) -> Optional[Calibration]:
     """μ_prep in [0, mu_max] whose compression to p′0 gives the target RD (or e0) within ±tol_rd.
@@ -342,7 +344,7 @@ def calibrate(spec: RunSpec, target_rd: Optional[float] = None, target_e0: Optio
     return cal
 
 
-def shared_compressions(spec: RunSpec, mu_max: float = 0.51,
+def shared_compressions(spec: RunSpec, mu_max: float = MU_LOOSE,
                         settings: LimitSettings = LimitSettings()) -> list[tuple[float, list]]:
     """(μ, pressures) that every density calibration of this run's cloud needs, whatever its
     target: the two limit states at settings.p and the two ends of the μ range at p′0 (the order
@@ -438,61 +440,3 @@ def check_limit_settings(settings: LimitSettings) -> None:
     if c[0] != float(settings.p) or any(b <= a for a, b in zip(c, c[1:])):
         raise SpecError(f"--curve {' '.join(f'{x:g}' for x in c)}: give increasing pressures that start at --p "
                         f"{settings.p:g} Pa (the compression curve continues from the limit states, loading only)")
-
-
-def _limits_cli(args) -> int:
-    from lammps_triax.model.program import load_program
-    from lammps_triax.model.specs import Sample
-    settings = LimitSettings(p=args.p, curve=tuple(args.curve))
-    check_limit_settings(settings)
-    if args.program is not None:
-        specs = load_program(args.program).runs
-    else:
-        specs = [RunSpec(name=f"limits_{b}", sample=Sample(n=args.n, boundary=b, seed=args.seed))
-                 for b in args.boundary]
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    # default: beside the output folder, where 'lammps-triax run ... --out' keeps it (runs/_preparation)
-    cache = Path(args.cache) if args.cache else out.parent / "_preparation"
-    # every compression first, in parallel where --jobs or --scheduler give workers; then the table from the cache
-    from lammps_triax.workflows.executor import Executor, Job
-    with Executor(args.jobs, args.scheduler) as ex:
-        here = {"say": lambda s: print(s, flush=True)} if ex.inline else {}
-        jobs = [Job(compress_cached, (spec, mu, list(settings.curve), cache), here, label=f"{spec.name}_mu{mu:g}")
-                for spec in specs for mu in (settings.mu_dense, settings.mu_loose)
-                if Store(spec, cache).find(mu, settings.curve) is None]
-        ex.run_all(jobs, "a compression", desc="compressions")
-    results = []
-    for spec in specs:
-        print(f"{spec.name}: {spec.sample.n} spheres, {spec.sample.boundary}, seed {spec.sample.seed}", flush=True)
-        lim = limits(spec, settings, cache, curves=True, say=lambda s: print(s, flush=True))
-        print(f"  e_min = {lim.e_min:.4f} (mu_prep {lim.mu_dense:g}), e_max = {lim.e_max:.4f} (mu_prep "
-              f"{lim.mu_loose:g}) at {lim.p / 1e3:g} kPa", flush=True)
-        results.append((spec, lim))
-    table = limits_table(results)
-    atomic_write_text(out / "limits.csv", table.to_csv(index=False))
-    png = plot_limits(table, out / "compression_curves.png")
-    print(out / "limits.csv")
-    print(png)
-    return 0
-
-
-def add_cli(subparsers) -> None:
-    """``lammps-triax limits``: limit void ratios and compression curves (table and figure)."""
-    p = subparsers.add_parser("limits", help="DEM limit void ratios (e_min, e_max) and compression curves e-p'")
-    p.add_argument("program", type=Path, nargs="?", default=None,
-                   help="program (TOML) whose runs give material, grading and sample (default: the thesis set)")
-    p.add_argument("--boundary", nargs="+", choices=("walls", "periodic"), default=["walls", "periodic"],
-                   help="without a program: boundary types (default both)")
-    p.add_argument("--n", type=int, default=1000, help="without a program: particles (default 1000)")
-    p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--p", type=float, default=LimitSettings.p, help="pressure of e_min/e_max, Pa (default 100e3)")
-    p.add_argument("--curve", type=float, nargs="+", default=list(LimitSettings.curve),
-                   help="compression curve pressures, Pa, starting at --p (default 100e3 ... 400e3)")
-    p.add_argument("--out", type=Path, default=Path("runs/limits"), help="folder for limits.csv and the figure")
-    p.add_argument("--jobs", type=int, default=1, help="compressions in parallel (local Dask worker processes)")
-    from lammps_triax.workflows.executor import add_scheduler_option
-    add_scheduler_option(p)
-    p.add_argument("--cache", type=Path, default=None,
-                   help="preparation cache (default OUT/../_preparation, the one 'lammps-triax run --out' uses)")
-    p.set_defaults(func=_limits_cli)
