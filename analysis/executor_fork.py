@@ -3,7 +3,7 @@ server (default) against a fresh interpreter (LAMMPS_TRIAX_NO_FORKSERVER=1), sid
 
     python3 analysis/executor_fork.py [--jobs 2] [--n 12] > analysis/results/executor_fork/table.md
 
-Each job (lammps_triax.workflows.executor.probe) imports what a run imports and reports the CPU
+Each job (lammps_triax.workflows.isolation.probe) imports what a run imports and reports the CPU
 seconds its own process has used: the start-up cost every run pays before LAMMPS starts.
 """
 import argparse
@@ -16,7 +16,8 @@ import time
 
 CODE = """
 import json, sys, time
-from lammps_triax.workflows.executor import Executor, Job, probe
+from lammps_triax.workflows.executor import Executor, Job
+from lammps_triax.workflows.isolation import probe
 n, jobs = int(sys.argv[1]), int(sys.argv[2])
 with Executor(jobs, progress=False, say=lambda *a: None) as ex:
     ex.run([Job(probe, label="warm")] * jobs)      # cluster and fork servers up

@@ -19,7 +19,6 @@ The prepared void ratio goes into run.json as the first stage's ``e``, as the ru
 """
 from __future__ import annotations
 
-import json
 import math
 import zlib
 from pathlib import Path
@@ -27,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from lammps_triax.runs.record import RunRecord
 from lammps_triax.workflows.sweep import SweepResult
 
 MU_LOOSE = 0.51
@@ -114,7 +114,7 @@ def fake_run_specs(specs, out, jobs: int = 2, **_):
         folder = out / spec.name
         folder.mkdir(parents=True, exist_ok=True)
         h, e0 = history(spec)
-        (folder / "run.json").write_text(json.dumps({"status": "complete", "stages": [{"e": e0}]}))
+        RunRecord(name=spec.name, status="complete", stages=[{"e": e0}]).write(folder)
         res.append(SweepResult(spec, folder, "complete", 0.0, "", h))
     return res
 

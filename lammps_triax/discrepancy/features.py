@@ -20,8 +20,10 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import pandas as pd
 
-HISTORY_COLUMNS: tuple[str, ...] = ("step", "time_s", "stage", "eps_a", "eps_v", "e", "p_kPa",
-                                    "q_kPa", "sxx_kPa", "syy_kPa", "szz_kPa", "Z", "I")
+from lammps_triax.model.invariants import friction_angle_deg  # noqa: F401 - re-exported: features use it
+
+#: the columns a curve needs from a history (lammps_triax.lammps.plan.HISTORY_COLUMNS has them all)
+CURVE_NEEDS = ("stage", "eps_a", "eps_v", "p_kPa", "q_kPa")
 
 
 # ----------------------------------------------------------------------------- adapters
@@ -35,9 +37,9 @@ def curve_from_history(df: pd.DataFrame, stage: str | Sequence[str],
     start at zero at the start of shearing (history strains include the consolidation).
     There is no pore pressure in a simulation: ``u_kPa`` is NaN.
     """
-    missing = [c for c in ("stage", "eps_a", "eps_v", "p_kPa", "q_kPa") if c not in df.columns]
+    missing = [c for c in CURVE_NEEDS if c not in df.columns]
     if missing:
-        raise KeyError(f"history lacks column(s) {missing}; expected {', '.join(HISTORY_COLUMNS)}")
+        raise KeyError(f"history lacks column(s) {missing}; a curve needs {', '.join(CURVE_NEEDS)}")
     names = [stage] if isinstance(stage, str) else list(stage)
     sel = df[df["stage"].isin(names)]
     if sel.empty:
@@ -57,22 +59,6 @@ def curve_from_history(df: pd.DataFrame, stage: str | Sequence[str],
 
 
 # ----------------------------------------------------------------------------- helpers
-def friction_angle_deg(eta: float, mode: str = "compression") -> float:
-    """Mobilised friction angle from the stress ratio eta = q/p.
-
-    Triaxial compression: ``phi = asin(3 eta / (6 + eta))``;
-    triaxial extension (eta < 0): ``phi = asin(3 |eta| / (6 - |eta|))``.
-    NaN where the sine would leave [-1, 1] (eta > 3 in compression, |eta| > 1.5 in extension).
-    """
-    if mode == "compression":
-        s = 3.0 * eta / (6.0 + eta) if eta != -6.0 else float("nan")
-    elif mode == "extension":
-        s = 3.0 * abs(eta) / (6.0 - abs(eta)) if abs(eta) != 6.0 else float("nan")
-    else:
-        raise ValueError(f"mode must be 'compression' or 'extension', not {mode!r}")
-    return math.degrees(math.asin(s)) if np.isfinite(s) and abs(s) <= 1.0 else float("nan")
-
-
 def first_crossing(x: np.ndarray, y: np.ndarray, x_target: float) -> float:
     """y where x first reaches ``x_target`` (linear between the two rows); NaN if never."""
     hit = np.flatnonzero(x >= x_target)

@@ -10,7 +10,6 @@ the frictions of the μ_prep grid, with the limit void ratios at ``limit_p_kPa``
 from __future__ import annotations
 
 import dataclasses
-import json
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +22,7 @@ from lammps_triax.discrepancy.design import PlannedTest, Simulate, prep_stages, 
 from lammps_triax.model.constants import LIMIT_P_KPA
 from lammps_triax.model.specs import RunSpec
 from lammps_triax.model.validation import SpecError
+from lammps_triax.runs.record import RunRecord
 
 
 def _isotonic(y: np.ndarray) -> np.ndarray:
@@ -112,8 +112,8 @@ def density_lookups(base: RunSpec, p0s_kPa: Sequence[float], mu_grid: Sequence[f
     e: dict = {}
     for (p, mu, s), r in zip(keys, res):
         if r.ok:
-            rec = json.loads((r.folder / "run.json").read_text())
-            e.setdefault(p, {}).setdefault(mu, []).append(float(rec["stages"][0]["e"]))   # the prepared specimen
+            rec = RunRecord.from_directory(r.folder)
+            e.setdefault(p, {}).setdefault(mu, []).append(float(rec.stages[0]["e"]))   # the prepared specimen
     limits = None
     if limit_p_kPa is not None:
         lim = e.get(limit_p_kPa, {})

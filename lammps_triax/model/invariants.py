@@ -13,7 +13,11 @@ The LAMMPS templates evaluate the same expressions as equal-style variables
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+from lammps_triax.model.validation import SpecError
 
 
 def mean_stress(sxx, syy, szz):
@@ -34,10 +38,20 @@ def invariants_from_tensor(sigma):
     return p, float(np.sqrt(1.5 * np.sum(dev * dev)))
 
 
-def friction_angle_deg(q, p):
-    """Mobilised friction angle in triaxial compression, φ = asin(3η/(6 + η)), η = q/p′."""
-    eta = np.asarray(q, float) / np.asarray(p, float)
-    return np.degrees(np.arcsin(3 * eta / (6 + eta)))
+def friction_angle_deg(eta: float, mode: str = "compression") -> float:
+    """Mobilised friction angle from the stress ratio η = q/p′.
+
+    Triaxial compression: ``φ = asin(3η / (6 + η))``;
+    triaxial extension (η < 0): ``φ = asin(3|η| / (6 − |η|))``.
+    NaN where the sine would leave [−1, 1] (η > 3 in compression, |η| > 1.5 in extension).
+    """
+    if mode == "compression":
+        s = 3.0 * eta / (6.0 + eta) if eta != -6.0 else float("nan")
+    elif mode == "extension":
+        s = 3.0 * abs(eta) / (6.0 - abs(eta)) if abs(eta) != 6.0 else float("nan")
+    else:
+        raise SpecError(f"mode must be 'compression' or 'extension', not {mode!r}")
+    return math.degrees(math.asin(s)) if np.isfinite(s) and abs(s) <= 1.0 else float("nan")
 
 
 def axial_strain(H0, H):

@@ -1,4 +1,4 @@
-"""Imported once by each worker's fork server (executor.PRELOAD), so that a job's forked process
+"""Imported once by each worker's fork server (isolation.PRELOAD), so that a job's forked process
 starts with the run path imported: the package, numba's compiled kinematics kernel (loaded from
 numba's disk cache, or compiled) and the ``lammps`` module.  No LAMMPS instance is created here:
 MPI is initialised in the job's own process, after the fork."""
