@@ -44,3 +44,27 @@ def test_run_with_the_same_first_stage_starts_after_it(tmp_path):
     # run again: reused, nothing recomputed
     assert [r.status for r in run_specs([rough], out, jobs=1)] == ["reused"]
     assert run_folder(rough, out) == res[0].folder
+
+
+def test_two_studies_sharing_a_runs_folder_wait_for_each_other(tmp_path):
+    """A run that another process is computing in the same folder is waited for and reused, not
+    failed (two studies, or two test workers, sharing a runs folder)."""
+    import subprocess
+    import sys
+    import time
+    out = tmp_path / "runs"
+    spec = _spec("shared")
+    code = ("import sys, pickle; from lammps_triax.workflows.sweep import run_specs; "
+            "spec = pickle.loads(bytes.fromhex(sys.argv[1])); "
+            "print(run_specs([spec], sys.argv[2], jobs=1)[0].status)")
+    import pickle
+    other = subprocess.Popen([sys.executable, "-c", code, pickle.dumps(spec).hex(), str(out)],
+                             stdout=subprocess.PIPE, text=True)
+    folder = run_folder(spec, out)
+    t0 = time.monotonic()
+    while not (folder / ".lock").exists() and time.monotonic() - t0 < 60:    # the other one has started
+        time.sleep(0.05)
+    (mine,) = run_specs([spec], out, jobs=1)
+    theirs = other.communicate(timeout=300)[0].strip().splitlines()[-1]
+    assert {mine.status, theirs} == {"complete", "reused"}, (mine.status, mine.error, theirs)
+    assert mine.ok and mine.history is not None and len(mine.history) > 3

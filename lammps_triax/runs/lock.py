@@ -24,6 +24,10 @@ class RunFolderError(RuntimeError):
     """The run folder cannot be used as asked (locked, complete, another spec, ...)."""
 
 
+class RunFolderBusy(RunFolderError):
+    """Another live process holds the run folder's lock (it is computing that run now)."""
+
+
 class FileLock:
     """Exclusive ``flock`` on ``path`` (created if missing), holding ``process <pid> on <host>``
     while it is held."""
@@ -99,7 +103,7 @@ class RunLock(FileLock):
 
     def acquire(self, wait: bool = False) -> bool:
         if not super().acquire(wait=wait):
-            raise RunFolderError(f"{self.path.parent} is in use by {self.holder() or 'another process'}: "
+            raise RunFolderBusy(f"{self.path.parent} is in use by {self.holder() or 'another process'}: "
                                  "a second program may not write into the same run folder")
         return True
 

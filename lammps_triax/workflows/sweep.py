@@ -96,19 +96,35 @@ def _sources(todo: dict, out: Path) -> dict:
     return found
 
 
+#: how often a run waits for another process's run of the same spec in the same folder (s)
+BUSY_POLL_S = 1.0
+
+
 def _run_one(spec: RunSpec, folder: Path, source: Optional[Path] = None, resume: bool = True) -> tuple[str, float, str]:
     """Run ``spec`` in ``folder``; with ``resume`` an unfinished run of the same spec there (a
     study stopped by Ctrl-C, a worker that died) is continued from its last completed stage,
     anything else in the folder starts again."""
+    from lammps_triax.runs.lock import RunFolderBusy, RunLock
     from lammps_triax.runs.runner import run_spec
     t0 = time.perf_counter()
     try:
-        rec = _record_of(spec, folder) if resume else None
-        cont = rec is not None and (rec.get("status") != "complete" or (folder / "history.csv").exists())
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            rec = run_spec(spec, folder, force=not cont, resume=cont, progress=False, first_stage_from=source)
-        return rec.get("status", "failed"), time.perf_counter() - t0, rec.get("reason") or ""
+        while True:
+            rec = _record_of(spec, folder) if resume else None
+            cont = rec is not None and (rec.get("status") != "complete" or (folder / "history.csv").exists())
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    rec = run_spec(spec, folder, force=not cont, resume=cont, progress=False, first_stage_from=source)
+                return rec.get("status", "failed"), time.perf_counter() - t0, rec.get("reason") or ""
+            except RunFolderBusy:
+                # another study sharing this runs folder computes the same run now: wait for it
+                # (the kernel frees the lock if that process dies), then reuse or continue it
+                if not resume:
+                    raise
+                while RunLock(folder).is_locked():
+                    time.sleep(BUSY_POLL_S)
+                if _complete(spec, folder):
+                    return "reused", time.perf_counter() - t0, ""
     except Exception as exc:  # noqa: BLE001 - a sweep reports and goes on
         return "failed", time.perf_counter() - t0, f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}"
 
