@@ -89,11 +89,11 @@ def test_jobs_below_one(capsys, prog, tmp_path):
 
 @failure_mode("Ctrl-C (SIGINT) during `run`", "one line `lammps-triax: interrupted; resume with --resume`, exit 130 (no KeyboardInterrupt traceback); run.json says failed: interrupted (SIGINT / Ctrl-C)")
 def test_ctrl_c_is_one_line(capsys, prog, tmp_path, monkeypatch):
-    import lammps_triax.workflows.batch as batch
+    import lammps_triax.cli.run as run_command
 
     def interrupted(*a, **k):
         raise KeyboardInterrupt
-    monkeypatch.setattr(batch, "run_program", interrupted)
+    monkeypatch.setattr(run_command, "run_program", interrupted)
     assert main(["run", str(prog(GOOD)), "--out", str(tmp_path / "o")]) == 130
     assert capsys.readouterr().err.strip() == "lammps-triax: interrupted; resume with --resume"
 

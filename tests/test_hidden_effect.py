@@ -66,6 +66,8 @@ KNOWN = {"cohesion": "held-out gain 0.21: the extended model's packings are loos
 SLOW = tuple(pytest.param(m, marks=pytest.mark.xfail(reason=KNOWN[m], strict=False)) if m in KNOWN else m
              for m in DRAWS if m not in CI)
 MIN_GAIN = 0.5
+#: the synthetic lab's measurement noise; the pipeline is told its stress resolution (lab_noise_kPa)
+NOISE = Noise(q_kPa=0.3, eps_v=1e-5)
 
 
 def definitions() -> list[TestDef]:
@@ -79,7 +81,8 @@ def definitions() -> list[TestDef]:
 def options(figures: bool) -> Options:
     return Options(seeds=(1, 2, 3, 4), signature_seeds=(1,), calibration_seeds=(1, 2), matching_seeds=(1, 2),
                    max_strain=EPS, mu_grid=GRID, calibrate=[d.id for d in definitions() if d.p0_kPa == P0S[0]],
-                   maxiter=5, measured_scatter=1 / math.sqrt(SPECIMENS), figures=figures)
+                   maxiter=5, measured_scatter=1 / math.sqrt(SPECIMENS), figures=figures,
+                   lab_noise_kPa=NOISE.q_kPa)
 
 
 def draw(name: str, rng: np.random.Generator) -> float:
@@ -109,7 +112,7 @@ class Cases:
             model = mech.apply(BASE, {DRAWS[hidden][0]: value}, CTX)
         runs = self.runs
         tests = generate(model, definitions(), self.root / "gen" / key, rate=RATE, rng=rng,
-                         noise=Noise(q_kPa=0.3, eps_v=1e-5), limit_mus=(GRID[0], GRID[-1]), jobs=2, runs_dir=runs)
+                         noise=NOISE, limit_mus=(GRID[0], GRID[-1]), jobs=2, runs_dir=runs)
         folder = write_measured(self.root / "measured" / key, tests)
         opts = dataclasses.replace(options(figures=hidden == CI[0]), runs_dir=str(runs))
         study = run_study(folder, BASE, self.root / "out" / key, opts, log=lambda *a: None)
@@ -201,7 +204,7 @@ def test_cli_diagnose_reproduces_the_control(cases, tmp_path):
            str(prog), "--out", str(tmp_path / "out"), "--runs-dir", str(runs), "--seeds", *map(str, o.seeds),
            "--signature-seeds", *map(str, o.signature_seeds), "--calibration-seeds", *map(str, o.calibration_seeds),
            "--max-strain", str(EPS), "--mu-grid", *map(str, GRID), "--mu-resolution", str(o.mu_resolution),
-           "--measured-scatter", str(o.measured_scatter), "--calibrate", *o.calibrate, "--maxiter", str(o.maxiter),
+           "--measured-scatter", str(o.measured_scatter), "--lab-noise-kPa", str(o.lab_noise_kPa), "--calibrate", *o.calibrate, "--maxiter", str(o.maxiter),
            "--matching-seeds", *map(str, o.matching_seeds), "--no-figures"]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]

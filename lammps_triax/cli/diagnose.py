@@ -21,6 +21,7 @@ def _diagnose(args) -> int:
                    matching_seeds=tuple(args.matching_seeds) if args.matching_seeds else None,
                    mechanisms=args.mechanisms, maxiter=args.maxiter, jobs=args.jobs, scheduler=args.scheduler,
                    p_ref=args.p_ref * 1e3 if args.p_ref else None, measured_scatter=args.measured_scatter,
+                   lab_noise_kPa=args.lab_noise_kPa, liquefied_fraction=args.liquefied_fraction,
                    runs_dir=str(args.runs_dir) if args.runs_dir else None, figures=not args.no_figures)
     res = diagnose(args.measured_dir, args.baseline, args.out, opts)
     gain = f"{100 * res['gain']:.0f} %" if res["gain"] is not None else "–"
@@ -64,6 +65,10 @@ def register(sub) -> None:
     d.add_argument("--limit-p", type=float, default=default("limit_p_kPa"), help="kPa, pressure of the DEM limit void ratios")
     d.add_argument("--measured-scatter", type=float, default=default("measured_scatter"),
                    help="specimen scatter of the measured data relative to one DEM seed's (default 1)")
+    d.add_argument("--lab-noise-kPa", type=float, default=default("lab_noise_kPa"),
+                   help="absolute resolution of the measured stresses, kPa (noise floor; default 1)")
+    d.add_argument("--liquefied-fraction", type=float, default=default("liquefied_fraction"),
+                   help="p′ below this fraction of p′0 counts as liquefied, p′ ≈ 0 (noise floor; default 0.05)")
     d.add_argument("--runs-dir", type=Path, default=None, help="folder of the run folders (default OUT/runs)")
     d.add_argument("--no-figures", action="store_true")
     d.set_defaults(func=_diagnose)

@@ -136,6 +136,11 @@ def validate_options(measured, baseline, out, options) -> list:
     _positive("--limit-p", options.limit_p_kPa)
     _positive("--mu-resolution", options.mu_resolution, allow_none=False)
     _positive("--measured-scatter", options.measured_scatter, allow_none=False)
+    if not (isinstance(options.lab_noise_kPa, (int, float)) and np.isfinite(options.lab_noise_kPa)
+            and options.lab_noise_kPa >= 0):
+        raise SpecError(f"--lab-noise-kPa {options.lab_noise_kPa!r}: give a stress resolution >= 0 in kPa")
+    if not (isinstance(options.liquefied_fraction, (int, float)) and 0 <= options.liquefied_fraction < 1):
+        raise SpecError(f"--liquefied-fraction {options.liquefied_fraction!r}: give a fraction of p′0 in [0, 1)")
     for key, v in (("--jobs", options.jobs), ("--maxiter", options.maxiter)):
         if v < 1:
             raise SpecError(f"{key} {v}: give at least 1")

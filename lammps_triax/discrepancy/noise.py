@@ -1,6 +1,20 @@
 """The noise level of a diagnosis: the seed scatter σ of every feature of every test, pooled
 over tests (:func:`noise_table`), the noise of a discrepancy measured − seed mean
-(:func:`sigma_d`) and the covariance the density nuisance adds (:func:`noise_covariance`)."""
+(:func:`sigma_d`), the covariance the density nuisance adds (:func:`noise_covariance`) and
+which features carry the χ² (:func:`chi2_shares`).
+
+Floors, so that no feature can carry the χ² on a degenerate scatter:
+
+* the lab's resolution, σ_lab² = (r · scale)² + a²: r = ``lab_noise_rel`` (1 %) for stresses and
+  moduli, a = ``lab_noise_kPa`` (1 kPa) for stresses — the order of a triaxial cell's pressure
+  transducers and load cell (0.1 % of a 1 MPa range) — and a = ``lab_noise_abs`` (10⁻⁴) for strains
+  (0.01 mm on a 100 mm specimen);
+* a physical floor for a bounded quantity: p′ ≥ 0, and a specimen whose p′ falls below
+  f · p′0 (``liquefied_fraction`` f = 5 %, r_u ≥ 0.95, the usual liquefaction criterion) is
+  "liquefied, p′ ≈ 0": its p′ in that band carries no more information than a value uniform on
+  [0, f p′0], σ ≥ f p′0 / √12.  Without it a sample that liquefies in every seed gives
+  p′_min = 0.008 ± 0.2 kPa and one test's z of 230 (the committed medium KFS study, TMU5).
+"""
 from __future__ import annotations
 
 import math
@@ -14,7 +28,21 @@ from lammps_triax.discrepancy.design import PlannedTest, density_groups
 from lammps_triax.discrepancy.runtable import RunTable
 
 
-def noise_table(tests: Sequence[PlannedTest], runs: RunTable, seeds: Sequence[int], min_dof: int = 4) -> pd.DataFrame:
+def is_effective_pressure(name: str) -> bool:
+    """p′ features (bounded below by 0): p_min_kPa, p_at_…_kPa, p_at_q_peak_kPa, p_end_kPa."""
+    return name.startswith("p_") and name.endswith("_kPa")
+
+
+def bound_floor(name: str, mean: float, p0_kPa: float, liquefied_fraction: float) -> float:
+    """The physical floor of a bounded feature (module docstring): f p′0/√12 for a p′ feature whose
+    seed mean is below f p′0, else 0."""
+    if is_effective_pressure(name) and np.isfinite(mean) and mean < liquefied_fraction * p0_kPa:
+        return liquefied_fraction * p0_kPa / math.sqrt(12.0)
+    return 0.0
+
+
+def noise_table(tests: Sequence[PlannedTest], runs: RunTable, seeds: Sequence[int], min_dof: int = 4,
+                liquefied_fraction: float = 0.05) -> pd.DataFrame:
     """Seed scatter σ of every feature of every test (from the ``base`` runs of ``seeds``).
 
     The scatter of a feature is pooled over the tests of one kind and density group
@@ -22,8 +50,9 @@ def noise_table(tests: Sequence[PlannedTest], runs: RunTable, seeds: Sequence[in
     over the whole kind): relative to :func:`~.curves.feature_scale` for moduli and stresses,
     absolute for strains and ratios, c² = ν/(ν − 2) · Σ_t (n_t − 1) var_t / scale_t² / ν with
     ν = Σ_t (n_t − 1) (the factor makes 1/c² unbiased, which the χ² of the ranking needs), then
-    σ_t = max(c · scale_t, floor)."""
+    σ_t = max(c · scale_t, floor, bound floor)."""
     rows = []
+    p0 = {t.id: t.p0_kPa for t in tests}
     for kind in ("drained", "undrained"):
         of_kind = [t for t in tests if t.kind == kind]
         if not of_kind:
@@ -59,22 +88,41 @@ def noise_table(tests: Sequence[PlannedTest], runs: RunTable, seeds: Sequence[in
                 for i in gids:
                     scale, mean = stats_[i][0], stats_[i][1]
                     floor = REL_FLOOR * scale if is_relative(name) else noise_floor(name)
+                    floor = max(floor, bound_floor(name, mean, p0[i], liquefied_fraction))
                     rows.append({"test": i, "feature": name, "mean": mean, "scale": scale,
                                  "sigma": max(math.sqrt(c2) * scale, floor), "dof": dof})
     return pd.DataFrame(rows).set_index(["test", "feature"])
 
 
+def lab_sigma(name: str, scale: float, lab_noise_rel: float, lab_noise_abs: float, lab_noise_kPa: float) -> float:
+    """The lab's resolution of a feature (module docstring): √((r scale)² + a²)."""
+    if name.endswith("_kPa"):
+        return math.hypot(lab_noise_rel * scale, lab_noise_kPa)
+    return lab_noise_rel * scale if is_relative(name) else lab_noise_abs
+
+
 def sigma_d(noise: pd.DataFrame, test_id: str, name: str, n_seeds: int, measured_scatter: float,
-            lab_noise_rel: float, lab_noise_abs: float) -> float:
+            lab_noise_rel: float, lab_noise_abs: float, lab_noise_kPa: float = 0.0) -> float:
     """Noise of measured − seed mean of n_seeds: √(σ² (s² + 1/n) + σ_lab²), s = ``measured_scatter``
-    (1: the measured specimen scatters like one DEM specimen); NaN where no scatter is known
-    (the feature is left out)."""
+    (1: the measured specimen scatters like one DEM specimen; σ_lab: :func:`lab_sigma`); NaN where
+    no scatter is known (the feature is left out)."""
     if (test_id, name) not in noise.index:
         return float("nan")
     sig = noise.loc[(test_id, name), "sigma"]
     scale = noise.loc[(test_id, name), "scale"]
-    lab = lab_noise_rel * scale if is_relative(name) else lab_noise_abs
+    lab = lab_sigma(name, scale, lab_noise_rel, lab_noise_abs, lab_noise_kPa)
     return float(math.sqrt(sig ** 2 * (measured_scatter ** 2 + 1 / n_seeds) + lab ** 2))
+
+
+def chi2_shares(d: pd.Series, top: int = 10) -> pd.DataFrame:
+    """The features that carry most of χ² = Σ d_i² (d in noise units): d, d², share, cumulative."""
+    d = d[np.isfinite(d)]
+    total = float((d ** 2).sum())
+    out = pd.DataFrame({"d": d, "chi2": d ** 2})
+    out["share"] = out["chi2"] / total if total > 0 else 0.0
+    out = out.sort_values("chi2", ascending=False)
+    out["cumulative"] = out["share"].cumsum()
+    return out.head(top)
 
 
 def noise_covariance(names: Sequence[str], tests: Sequence[PlannedTest], sig_density: pd.Series,

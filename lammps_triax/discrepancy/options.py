@@ -43,6 +43,8 @@ class Options:
     scheduler: Optional[str] = None            # a Dask scheduler or cluster spec (lammps_triax.workflows.executor)
     lab_noise_rel: float = 0.01                # measurement noise of lab features (relative, stresses and moduli)
     lab_noise_abs: float = 1e-4                # ... and absolute, strains
+    lab_noise_kPa: float = 1.0                 # ... and the absolute resolution of stresses (kPa; noise.py)
+    liquefied_fraction: float = 0.05           # p′ below this fraction of p′0 reads as "≈ 0" (noise.py)
     measured_scatter: float = 1.0              # specimen scatter of the measured data / that of one DEM seed
     figures: bool = True
     runs_dir: Optional[str] = None             # folder of the run folders (default OUT/runs); share it to reuse runs

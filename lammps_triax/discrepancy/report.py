@@ -10,6 +10,7 @@ import numpy as np
 import pandas as pd
 
 from lammps_triax.discrepancy.mechanisms import get
+from lammps_triax.discrepancy.noise import chi2_shares
 from lammps_triax.io import atomic_output, atomic_write_text
 
 
@@ -41,6 +42,8 @@ def diagnosis(study) -> dict:
                           "chi2_residual": f.chi2_residual, "p_value": f.p_value, "significant": f.significant}
                          for f in r.fits],
                 "dropped_features": r.dropped_features, "signature_steps": study.sig_steps,
+                "chi2_shares": [{"feature": k, **v} for k, v in chi2_shares(study.d).to_dict("index").items()]
+                if study.d is not None else [],
                 "density_nuisance": study.density_nuisance,
                 "excluded_candidates": study.excluded}
     cal = study.calibration
@@ -205,6 +208,11 @@ def write_report(study, res: dict, path: Path, figs: Sequence[Path]) -> None:
         for f in r["fits"]:
             L.append(f"| {f['name']} | {100 * f['score']:.0f} % | {_fmt(f['delta_theta'][0])} | {_fmt(f['se'][0])} | "
                      f"{_fmt(f['p_value'], 2)} |")
+        if r.get("chi2_shares"):
+            L += ["", "Features that carry most of χ² (d = measured − simulated in noise units; floors in "
+                  "lammps_triax/discrepancy/noise.py):", "", "| feature | d | share of χ² | cumulative |", "|---|---|---|---|"]
+            for s in r["chi2_shares"]:
+                L.append(f"| {s['feature']} | {_fmt(s['d'], 2)} | {100 * s['share']:.1f} % | {100 * s['cumulative']:.0f} % |")
     cal = res["calibration"]
     if cal:
         L += ["", f"## Extension and calibration: {cal['mechanism']}", "",

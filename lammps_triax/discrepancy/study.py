@@ -156,7 +156,7 @@ class Study:
         """:func:`~.noise.sigma_d` of feature ``name`` of test t (its baseline seeds)."""
         o = self.options
         return sigma_d(self.noise, t.id, name, len(self.seeds_of("base", t.id)), o.measured_scatter,
-                       o.lab_noise_rel, o.lab_noise_abs)
+                       o.lab_noise_rel, o.lab_noise_abs, o.lab_noise_kPa)
 
     def discrepancies(self) -> pd.DataFrame:
         """Every feature and trend: measured, simulated (seed mean), seed scatter, z (:mod:`.discrepancies`)."""
@@ -195,7 +195,7 @@ class Study:
         if not any(t.role == "held-out" for t in self.tests) or not any(t.role == "calibration" for t in self.tests):
             raise RuntimeError("after leaving out the failed tests, no calibration or no held-out test is left: "
                                + "; ".join(self.dropped))
-        self.noise = noise_table(self.tests, self.table, o.seeds)
+        self.noise = noise_table(self.tests, self.table, o.seeds, liquefied_fraction=o.liquefied_fraction)
         self._timed("compare", t0)
 
     # ----------------------------------------------------------------- 3. signatures
