@@ -105,6 +105,10 @@ def test_hidden_mechanism_is_named_calibrated_and_gains(cases, hidden):
     # the run table holds every purpose of the study, the held-out runs for every held-out test and seed
     assert {"base", "sig-density", "after", cal["best_tag"]} <= set(study.table.purposes())
     assert len(study.table.rows("after")) == len(res["held_out_tests"]) * len(study.options.seeds)
+    # the forward selection starts from the named cause, and reports every combination it tried
+    sel = res["ranking"]["selection"]
+    assert sel["selected"][0] == hidden and sel["steps"] and all(s["tried"] for s in sel["steps"])
+    assert res["ranking"]["chi2_shares"][0]["share"] >= res["ranking"]["chi2_shares"][-1]["share"]
 
 
 def test_no_effect_control(cases):
@@ -113,6 +117,7 @@ def test_no_effect_control(cases):
     assert not verdict(res, None), verdict(res, None)
     assert res["calibration"] is None and res["gain"] is None
     assert res["ranking"]["chi2_total"] < 2 * res["ranking"]["n_features"]
+    assert "selection" not in res["ranking"]        # nothing named, nothing to add to
 
 
 def test_outputs_are_written(cases):

@@ -46,6 +46,14 @@ def diagnosis(study) -> dict:
                 if study.d is not None else [],
                 "density_nuisance": study.density_nuisance,
                 "excluded_candidates": study.excluded}
+    sel = study.selection
+    if rank is not None and sel is not None:
+        rank["selection"] = {
+            "criterion": "extended BIC (chi2 + k ln n + 2 ln C(M, |set|)), lammps_triax/discrepancy/selection.py",
+            "selected": list(sel.selected), "ambiguous": sel.ambiguous, "description": sel.describe(),
+            "steps": [{"added": s.added, "delta_bic": s.delta_bic, "not_separable": list(s.not_separable),
+                       "tried": [{"mechanisms": list(c.mechanisms), "k": c.k, "chi2": c.chi2, "bic": c.bic}
+                                 for c in s.tried]} for s in sel.steps]}
     cal = study.calibration
     g = study.gain
     disc = study.discrepancies() if study.noise is not None else pd.DataFrame()
@@ -208,6 +216,11 @@ def write_report(study, res: dict, path: Path, figs: Sequence[Path]) -> None:
         for f in r["fits"]:
             L.append(f"| {f['name']} | {100 * f['score']:.0f} % | {_fmt(f['delta_theta'][0])} | {_fmt(f['se'][0])} | "
                      f"{_fmt(f['p_value'], 2)} |")
+        if r.get("selection"):
+            s = r["selection"]
+            L += ["", f"Further mechanisms by the extended BIC (selection.py): {s['description']}. "
+                  f"Selected: {', '.join(s['selected'])}." + (" Some are not separable by these features."
+                                                              if s["ambiguous"] else "")]
         if r.get("chi2_shares"):
             L += ["", "Features that carry most of χ² (d = measured − simulated in noise units; floors in "
                   "lammps_triax/discrepancy/noise.py):", "", "| feature | d | share of χ² | cumulative |", "|---|---|---|---|"]

@@ -62,6 +62,7 @@ from lammps_triax.discrepancy.options import Options
 from lammps_triax.discrepancy.ranking import RankingResult, rank_mechanisms
 from lammps_triax.discrepancy.report import diagnosis, write_figures, write_report
 from lammps_triax.discrepancy.runtable import Run, RunTable
+from lammps_triax.discrepancy.selection import SelectionResult, forward_select
 from lammps_triax.io import atomic_write_text
 from lammps_triax.model.specs import RunSpec
 from lammps_triax.model.validation import SpecError
@@ -106,6 +107,7 @@ class Study:
         self.excluded: dict[str, str] = {}               # candidates left out of the ranking, and why
         self.d: Optional[pd.Series] = None
         self.ranking: Optional[RankingResult] = None
+        self.selection: Optional[SelectionResult] = None   # further mechanisms the residual asks for (EBIC)
         self.calibration: Optional[dict] = None
         self.gain: Optional[dict] = None
         self.res: Optional[dict] = None
@@ -293,6 +295,11 @@ class Study:
             self.excluded, self.d = {}, d
         cov = noise_covariance(list(self.d.index), self.tests, self.sig_density, self.density_nuisance)
         self.ranking = ranker(self.d, sigs, cov=cov, alpha=self.options.alpha)
+        # reported beside the ranking: which further candidates the residual is worth, by the
+        # extended BIC, and which cannot be told apart (the named cause and its calibration are the
+        # ranking's winner's)
+        self.selection = forward_select(self.d, sigs, cov=cov, start=(self.ranking.winner,)) \
+            if self.ranking.winner in sigs else None
         return self.ranking
 
     # ----------------------------------------------------------------- 5. calibration
