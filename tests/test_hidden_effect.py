@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from verdicts import verdict as check_verdict
 
 from lammps_triax.discrepancy import mechanisms as M
 from lammps_triax.discrepancy.options import Options
@@ -129,25 +130,7 @@ def cases(tmp_path_factory):
 
 
 def verdict(res: dict, hidden) -> list[str]:
-    """What is wrong with a diagnosis, given the answer key (empty: it passes)."""
-    rk = res["ranking"]
-    if hidden is None:
-        problems = []
-        if res["cause"] is not None:
-            problems.append(f"named {res['cause']} although nothing was hidden")
-        if not rk["decision"].startswith("no significant discrepancy"):
-            problems.append(f"decision {rk['decision']!r} instead of 'no significant discrepancy'")
-        return problems
-    if res["cause"] != hidden:
-        return [f"named {res['cause']!r} instead of {hidden!r} ({rk['decision']})"]
-    problems = []
-    if rk["runner_up"] in (None, hidden):
-        problems.append(f"no proper runner-up ({rk['runner_up']})")
-    if not 0.0 < rk["scores"][hidden] <= 1.0:
-        problems.append(f"score {rk['scores'][hidden]} outside (0, 1]")
-    if res["gain"] is None or res["gain"] < MIN_GAIN:
-        problems.append(f"held-out gain {res['gain']} below {MIN_GAIN}")
-    return problems
+    return check_verdict(res, hidden, MIN_GAIN)
 
 
 def _check(cases, hidden):

@@ -89,5 +89,5 @@ def test_bad_inputs_are_one_line_errors():
         forward_select(pd.Series([1.0]), {})
     with pytest.raises(SpecError, match="start mechanisms"):
         forward_select(pd.Series([1.0, 2.0]), {"a": pd.Series([1.0, 0.0])}, start=("b",))
-    with pytest.raises(SpecError, match="does not match"):
+    with pytest.raises(ValueError, match="does not match"):
         forward_select(np.ones(3), {"a": np.ones(4)})

@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 import pytest
+from verdicts import verdict as check_verdict
 
 from fake_simulator import fake_run_specs, measured_tests
 from lammps_triax.discrepancy import mechanisms as M
@@ -70,23 +71,7 @@ def cases(tmp_path_factory):
 
 
 def verdict(res: dict, hidden) -> list[str]:
-    """What is wrong with a diagnosis of data that hide ``hidden`` (None: nothing hidden)."""
-    rk = res["ranking"]
-    if hidden is None:
-        problems = []
-        if res["cause"] is not None:
-            problems.append(f"named {res['cause']} where nothing is hidden")
-        if not rk["decision"].startswith("no significant discrepancy"):
-            problems.append(f"decision {rk['decision']!r}")
-        return problems
-    if res["cause"] != hidden:
-        return [f"named {res['cause']} instead of {hidden} ({rk['decision']})"]
-    problems = []
-    if rk["runner_up"] in (None, hidden):
-        problems.append(f"no proper runner-up ({rk['runner_up']})")
-    if res["gain"] is None or res["gain"] < MIN_GAIN:
-        problems.append(f"held-out gain {res['gain']} below {MIN_GAIN}")
-    return problems
+    return check_verdict(res, hidden, MIN_GAIN)
 
 
 @pytest.mark.parametrize("hidden", sorted(DRAWS))

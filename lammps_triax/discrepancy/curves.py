@@ -10,7 +10,8 @@ from collections.abc import Sequence
 import numpy as np
 import pandas as pd
 
-from lammps_triax.discrepancy.features import curve_errors, drained_features, secant_modulus_MPa, undrained_features
+from lammps_triax.discrepancy.features import (curve_errors, drained_features, first_crossing, secant_modulus_MPa,
+                                             undrained_features)
 
 #: axial strains at which q (and eps_v or p′) become features, where the curves reach them
 STRAIN_POINTS = (0.005, 0.01, 0.02, 0.05, 0.10, 0.20)
@@ -33,14 +34,7 @@ def strain_points(eps_end: float) -> tuple[float, ...]:
 
 
 def _at(curve: pd.DataFrame, col: str, eps: float) -> float:
-    ea, y = curve["eps_a"].to_numpy(float), curve[col].to_numpy(float)
-    hit = np.flatnonzero(ea >= eps)
-    if hit.size == 0:
-        return float("nan")
-    k = int(hit[0])
-    if k == 0 or ea[k] == ea[k - 1]:
-        return float(y[k])
-    return float(y[k - 1] + (y[k] - y[k - 1]) * (eps - ea[k - 1]) / (ea[k] - ea[k - 1]))
+    return first_crossing(curve["eps_a"].to_numpy(float), curve[col].to_numpy(float), eps)
 
 
 def curve_features(curve: pd.DataFrame, kind: str, eps_end: float) -> dict[str, float]:

@@ -76,7 +76,7 @@ class RankingResult:
     dropped_features: list[str] = field(default_factory=list)
 
 
-def _as_matrix(s: np.ndarray | pd.Series | pd.DataFrame, names: list[str] | None,
+def as_matrix(s: np.ndarray | pd.Series | pd.DataFrame, names: list[str] | None,
                n: int) -> np.ndarray:
     if isinstance(s, (pd.Series, pd.DataFrame)) and names is not None:
         s = s.reindex(names)
@@ -120,7 +120,7 @@ def rank_mechanisms(d: Sequence[float] | np.ndarray | pd.Series,
         (list(feature_names) if feature_names is not None else None)
     dv = np.asarray(d, dtype=float)
     n_all = len(dv)
-    mats = {m: _as_matrix(s, names, n_all) for m, s in signatures.items()}
+    mats = {m: as_matrix(s, names, n_all) for m, s in signatures.items()}
     ok = np.isfinite(dv) & np.all([np.all(np.isfinite(a), axis=1) for a in mats.values()], axis=0)
     labels = names or [str(i) for i in range(n_all)]
     dropped = [labels[i] for i in np.flatnonzero(~ok)]

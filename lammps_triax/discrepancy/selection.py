@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
+from lammps_triax.discrepancy.ranking import as_matrix
 from lammps_triax.model.validation import SpecError
 
 
@@ -96,16 +97,6 @@ class SelectionResult:
         return "; ".join(parts)
 
 
-def _matrix(s, names, n: int) -> np.ndarray:
-    if isinstance(s, (pd.Series, pd.DataFrame)) and names is not None:
-        s = s.reindex(names)
-    a = np.asarray(s, dtype=float)
-    a = a.reshape(-1, 1) if a.ndim == 1 else a
-    if a.ndim != 2 or a.shape[0] != n:
-        raise SpecError(f"signature of shape {a.shape} does not match {n} features")
-    return a
-
-
 def _fit(combo: tuple[str, ...], dw: np.ndarray, sw: Mapping[str, np.ndarray], n: int) -> Combination:
     prior = 2.0 * math.log(math.comb(len(sw), len(combo)))
     if not combo:
@@ -141,7 +132,7 @@ def forward_select(d, signatures: Mapping[str, object], cov: np.ndarray | None =
         raise SpecError(f"start mechanisms {unknown} have no signature (known: {', '.join(signatures)})")
     names = list(d.index) if isinstance(d, pd.Series) else (list(feature_names) if feature_names else None)
     dv = np.asarray(d, dtype=float)
-    mats = {m: _matrix(s, names, len(dv)) for m, s in signatures.items()}
+    mats = {m: as_matrix(s, names, len(dv)) for m, s in signatures.items()}
     ok = np.isfinite(dv) & np.all([np.all(np.isfinite(a), axis=1) for a in mats.values()], axis=0)
     n = int(ok.sum())
     if n == 0:
