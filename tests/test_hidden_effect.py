@@ -24,12 +24,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from verdicts import verdict as check_verdict
+from verdicts import constant_answer_passes, verdict as check_verdict
 
 from lammps_triax.discrepancy import mechanisms as M
 from lammps_triax.discrepancy.options import Options
 from lammps_triax.discrepancy.study import run_study
-from lammps_triax.discrepancy.ranking import rank_mechanisms
 from lammps_triax.discrepancy.synthetic import Noise, TestDef, generate, write_measured
 from lammps_triax.model.specs import Compress, Drained, Equilibrate, Output, RunSpec, Sample
 
@@ -217,21 +216,6 @@ def test_constant_answer_is_rejected(cases):
     checks above must then fail for every case but (at most) the one whose answer it is."""
     computed = {h: cases.get(h) for h in (None, *CI)}
     for const in M.runnable():
-        def ranker(d, sig, **kw):
-            r = rank_mechanisms(d, sig, **kw)
-            return dataclasses.replace(r, winner=const, runner_up=r.best if r.best != const else r.runner_up,
-                                       decision=f"{const} (constant answer)")
-        rejected = []
-        for hidden, (_, study) in computed.items():
-            honest = study.ranking
-            try:
-                r = study.rank(ranker)
-            finally:
-                study.ranking = honest
-            mutated = dict(study.res, cause=r.winner,
-                           ranking=dict(study.res["ranking"], winner=r.winner, runner_up=r.runner_up,
-                                        decision=r.decision))
-            if verdict(mutated, hidden):
-                rejected.append(hidden)
-        assert len(rejected) >= len(computed) - 1, f"constant answer {const} passed for {set(computed) - set(rejected)}"
-        assert None in rejected       # the control never accepts a named cause
+        passed = constant_answer_passes(computed, const, MIN_GAIN)
+        assert len(passed) <= 1, f"constant answer {const} passed for {passed}"
+        assert None not in passed       # the control never accepts a named cause

@@ -13,12 +13,11 @@ import math
 
 import numpy as np
 import pytest
-from verdicts import verdict as check_verdict
+from verdicts import constant_answer_passes, verdict as check_verdict
 
 from fake_simulator import fake_run_specs, measured_tests
 from lammps_triax.discrepancy import mechanisms as M
 from lammps_triax.discrepancy.options import Options
-from lammps_triax.discrepancy.ranking import rank_mechanisms
 from lammps_triax.discrepancy.study import Study, run_study
 from lammps_triax.discrepancy.synthetic import write_measured
 from lammps_triax.model.specs import Compress, Drained, Equilibrate, Output, RunSpec, Sample
@@ -119,22 +118,8 @@ def test_constant_answer_is_rejected(cases):
     every case but (at most) the one whose answer it is, and always for the control."""
     computed = {h: cases(h) for h in (None, *sorted(DRAWS))}
     for const in ("interparticle_friction", "contact_stiffness", "hertz_mindlin"):
-        def ranker(d, sig, **kw):
-            r = rank_mechanisms(d, sig, **kw)
-            return dataclasses.replace(r, winner=const, runner_up=r.best if r.best != const else r.runner_up,
-                                       decision=f"{const} (constant answer)")
-        rejected = []
-        for hidden, (_, study) in computed.items():
-            honest = study.ranking
-            try:
-                r = study.rank(ranker)
-            finally:
-                study.ranking = honest
-            mutated = dict(study.res, cause=r.winner, ranking=dict(study.res["ranking"], winner=r.winner,
-                                                                    runner_up=r.runner_up, decision=r.decision))
-            if verdict(mutated, hidden):
-                rejected.append(hidden)
-        assert None in rejected and len(rejected) >= len(computed) - 1, (const, rejected)
+        passed = constant_answer_passes(computed, const, MIN_GAIN)
+        assert None not in passed and len(passed) <= 1, (const, passed)
 
 
 def test_study_state_is_set_in_init(tmp_path):

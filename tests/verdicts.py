@@ -23,3 +23,28 @@ def verdict(res: dict, hidden, min_gain: float) -> list[str]:
     if res["gain"] is None or res["gain"] < min_gain:
         problems.append(f"held-out gain {res['gain']} below {min_gain}")
     return problems
+
+
+def constant_answer_passes(computed: dict, const: str, min_gain: float) -> set:
+    """Mutation check: the cases (hidden -> (value, study)) whose verdict a ranking that always
+    names ``const`` would pass (each study re-ranked with it, then restored)."""
+    import dataclasses
+
+    from lammps_triax.discrepancy.ranking import rank_mechanisms
+
+    def ranker(d, sig, **kw):
+        r = rank_mechanisms(d, sig, **kw)
+        return dataclasses.replace(r, winner=const, runner_up=r.best if r.best != const else r.runner_up,
+                                   decision=f"{const} (constant answer)")
+    passed = set()
+    for hidden, (_, study) in computed.items():
+        honest = (study.ranking, study.selection)
+        try:
+            r = study.rank(ranker)
+        finally:
+            study.ranking, study.selection = honest
+        mutated = dict(study.res, cause=r.winner, ranking=dict(study.res["ranking"], winner=r.winner,
+                                                                runner_up=r.runner_up, decision=r.decision))
+        if not verdict(mutated, hidden, min_gain):
+            passed.add(hidden)
+    return passed
