@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 
 from lammps_triax.lammps.mpi import mpi_env, mpirun_executable
-from lammps_triax.runs.record import RunRecord
+from lammps_triax.model.record import RunRecord
 from mpi_vs_serial import figures      # the same figures as the whole-deck comparison
 
 PROGRAM = """name = "m"

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from lammps_triax.runs.record import RunRecord
+from lammps_triax.model.record import RunRecord
 from lammps_triax.workflows.sweep import SweepResult
 
 MU_LOOSE = 0.51

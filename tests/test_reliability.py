@@ -18,7 +18,7 @@ import pytest
 from lammps_triax.lammps.driver import RunFailed
 from lammps_triax.lammps.plan import build_plan
 from lammps_triax.runs.lock import RunFolderError, RunLock
-from lammps_triax.runs.record import folder_status
+from lammps_triax.runs.folder import folder_status
 from lammps_triax.runs.runner import run_spec
 from lammps_triax.postprocess.history import read_history
 from lammps_triax.io import atomic_output, atomic_write_json

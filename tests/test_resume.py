@@ -15,7 +15,7 @@ import time
 import pytest
 
 from lammps_triax.lammps.plan import build_plan
-from lammps_triax.runs.record import folder_status
+from lammps_triax.runs.folder import folder_status
 from lammps_triax.model.program import load_program
 
 from failure_modes import failure_mode

@@ -1,4 +1,4 @@
-"""run.json's typed record (lammps_triax.runs.record.RunRecord): the README's key table matches
+"""run.json's typed record (lammps_triax.model.record.RunRecord): the README's key table matches
 its fields, a record round-trips, the committed version-0 records read unchanged, and a damaged
 or unknown file is one clear error.  No simulation."""
 import json
@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 
 from lammps_triax.runs.lock import RunFolderError
-from lammps_triax.runs.record import (SCHEMA_VERSION, UNSET, VERSION_KEY, RunRecord, RunRecordError,
-                                      folder_status, read_record)
+from lammps_triax.model.record import SCHEMA_VERSION, UNSET, VERSION_KEY, RunRecord, RunRecordError, read_record
+from lammps_triax.runs.folder import folder_status
 
 ROOT = Path(__file__).resolve().parents[1]
 COMMITTED = sorted((ROOT / "analysis" / "results").glob("**/run.json"))

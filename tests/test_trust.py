@@ -14,7 +14,7 @@ import time
 import pytest
 
 from lammps_triax.runs.lock import RunFolderError
-from lammps_triax.runs.record import folder_status
+from lammps_triax.runs.folder import folder_status
 from lammps_triax.runs.runner import run_spec
 from lammps_triax.model.specs import Drained, Equilibrate, Output
 

@@ -22,7 +22,7 @@ from lammps_triax.discrepancy.design import PlannedTest, Simulate, prep_stages, 
 from lammps_triax.model.constants import LIMIT_P_KPA
 from lammps_triax.model.specs import RunSpec
 from lammps_triax.model.validation import SpecError
-from lammps_triax.runs.record import RunRecord
+from lammps_triax.model.record import RunRecord
 
 
 def _isotonic(y: np.ndarray) -> np.ndarray:

@@ -27,7 +27,6 @@ is the configuration of its row.  :func:`compare_with_history` marks the frames 
 """
 from __future__ import annotations
 
-import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,6 +35,7 @@ from typing import Optional
 import numpy as np
 import pandas as pd
 
+from lammps_triax.model.record import RunRecord, RunRecordError
 from lammps_triax.postprocess.readers import open_atoms, open_contacts
 
 _DUMP_RE = re.compile(r"^dump\.(\d+)_(.+)\.atoms\.lammpstrj$")
@@ -72,9 +72,11 @@ def stage_dumps(run_dir) -> list[StageDumps]:
 
 
 def run_record(run_dir) -> dict:
+    """The run folder's record as a dict ({} where it has none or it cannot be read: the dumps are
+    then analysed in steps, with the whole cell)."""
     try:
-        return json.loads((Path(run_dir) / "run.json").read_text())
-    except (OSError, ValueError):
+        return RunRecord.from_directory(run_dir).to_dict()
+    except (OSError, RunRecordError):
         return {}
 
 

@@ -113,7 +113,8 @@ def cycle_number(steps, start: int, reversals) -> np.ndarray:
 def run_state_note(run_dir) -> str:
     """"" for a complete run; else what the figures must say: failed (reason), interrupted, running,
     or no record at all."""
-    from lammps_triax.runs.record import RunRecord, RunRecordError, folder_status
+    from lammps_triax.model.record import RunRecord, RunRecordError
+    from lammps_triax.runs.folder import folder_status
     status = folder_status(run_dir)
     if status == "complete":
         return ""

@@ -24,7 +24,7 @@ import pandas as pd
 from lammps_triax.postprocess.run import history_with_stage_index
 from lammps_triax.lab.kfsdb import relative_density
 from lammps_triax.model.validation import SpecError
-from lammps_triax.runs.record import RunRecord, RunRecordError
+from lammps_triax.model.record import RunRecord, RunRecordError
 
 SHEAR_KINDS = ("drained", "undrained", "cyclic")
 LIMITS_FILE = "limits.json"

@@ -36,7 +36,7 @@ from lammps_triax.lammps.render import render_deck
 from lammps_triax.runs.folder import clean_run_files, is_run_file
 from lammps_triax.runs.lock import RunFolderError
 from lammps_triax.runs.provenance import versions
-from lammps_triax.runs.record import RunRecord
+from lammps_triax.model.record import RunRecord
 from lammps_triax.runs.summary import friction_after, plan_record, summarise
 
 DECK = "in.lmp"

@@ -1,6 +1,6 @@
 """The files of a run folder and the rules for reusing one.
 
-A run folder holds ``run.json`` (:mod:`lammps_triax.runs.record`), ``history.csv``,
+A run folder holds ``run.json`` (:mod:`lammps_triax.model.record`), ``history.csv``,
 ``input.lmp``, ``cloud.data``, ``log.lammps``, one restart file per completed stage and the
 dumps.  :func:`start_point` decides, from the folder's record and ``force`` / ``resume``,
 whether a run starts from stage 1, continues after its last intact completed stage, is
@@ -18,8 +18,8 @@ from typing import Optional
 
 from lammps_triax.io import atomic_write_text
 from lammps_triax.model.specs import RunSpec
-from lammps_triax.runs.lock import RunFolderError
-from lammps_triax.runs.record import RunRecord
+from lammps_triax.model.record import RunRecord, RunRecordError
+from lammps_triax.runs.lock import RunFolderError, RunLock
 
 #: files a run writes (removed by a forced restart of the run; anything else in the folder is kept)
 RUN_FILES = ("run.json", "history.csv", "input.lmp", "cloud.data", "log.lammps", "cycles.csv")
@@ -205,3 +205,16 @@ def start_point(folder: Path, spec: RunSpec, previous: Optional[RunRecord], forc
         done = done[:k]
     return len(done) + 1, done
 
+
+def folder_status(folder) -> str:
+    """``complete`` / ``failed`` / ``running`` (a live process holds it) / ``interrupted`` / ``empty``
+    (no run.json, or one that cannot be read)."""
+    folder = Path(folder)
+    try:
+        rec = RunRecord.from_directory(folder)
+    except (OSError, RunRecordError):
+        return "empty"
+    status = rec.get("status", "empty")
+    if status == "running" and not RunLock(folder).is_locked():
+        return "interrupted"
+    return status

@@ -19,9 +19,7 @@ import platform
 from pathlib import Path
 from typing import Iterator, Optional
 
-
-class RunFolderError(RuntimeError):
-    """The run folder cannot be used as asked (locked, complete, another spec, ...)."""
+from lammps_triax.model.record import RunFolderError  # noqa: F401 - the run folder's errors live with the record
 
 
 class RunFolderBusy(RunFolderError):

@@ -23,7 +23,7 @@ from lammps_triax.lammps.plan import RunPlan, build_plan, cloud_data_text
 from lammps_triax.model.specs import RunSpec
 from lammps_triax.runs.folder import APPENDED, appended_sizes, drop_replaced, set_aside, start_point
 from lammps_triax.runs.lock import RunFolderError, RunLock
-from lammps_triax.runs.record import RunRecord, read_record
+from lammps_triax.model.record import RunRecord, read_record
 
 
 def same_run_key(spec) -> str:

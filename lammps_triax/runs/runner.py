@@ -9,7 +9,7 @@ A run folder holds ``run.json`` (spec, versions, numerics, status, stage summari
 only once it is listed there with ``complete: true`` (after its restart file was written).
 Its ``status`` is ``running`` / ``complete`` / ``failed`` (with ``reason``); a run killed
 with SIGKILL stays ``running`` with no process holding the lock, which
-:func:`lammps_triax.runs.record.folder_status` reports as ``interrupted``.
+:func:`lammps_triax.model.record.folder_status` reports as ``interrupted``.
 
 Rules:
 
@@ -46,7 +46,7 @@ from lammps_triax.runs.folder import appended_sizes, drop_replaced, history_dige
 from lammps_triax.runs.lock import RunLock
 from lammps_triax.runs.progress import ProgressBar
 from lammps_triax.runs.provenance import versions, worker_record
-from lammps_triax.runs.record import RunRecord, read_record
+from lammps_triax.model.record import RunRecord, read_record
 from lammps_triax.runs.reuse import first_stage_key, first_stage_source, start_from_source
 from lammps_triax.runs.summary import friction_after, plan_record, summarise
 

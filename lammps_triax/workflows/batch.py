@@ -12,7 +12,8 @@ from lammps_triax.model.validation import SpecError
 from lammps_triax.lammps.driver import RunFailed
 from lammps_triax.workflows.executor import Executor, Job, Outcome, check_jobs
 from lammps_triax.runs.lock import RunFolderError
-from lammps_triax.runs.record import RunRecord, folder_status
+from lammps_triax.model.record import RunRecord
+from lammps_triax.runs.folder import folder_status
 from lammps_triax.runs.runner import run_spec
 
 

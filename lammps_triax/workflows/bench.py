@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Optional
 
 from lammps_triax.io import atomic_write_json, read_json
-from lammps_triax.runs.record import RunRecord
+from lammps_triax.model.record import RunRecord
 from lammps_triax.model.specs import Compress, Drained, Equilibrate, Output, RunSpec, Sample
 
 

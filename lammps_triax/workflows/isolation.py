@@ -20,7 +20,7 @@ from typing import Callable, Optional
 
 from lammps_triax.runs.lock import RunLock
 from lammps_triax.runs.provenance import ENV_WORKER
-from lammps_triax.runs.record import RunRecord, RunRecordError
+from lammps_triax.model.record import RunRecord, RunRecordError
 
 #: a job asked to stop ends its chunk first; after this long it is killed (its run then reads
 #: as interrupted: still resumable)

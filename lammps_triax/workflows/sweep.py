@@ -23,7 +23,7 @@ from typing import Optional
 import pandas as pd
 
 from lammps_triax.model.specs import RunSpec
-from lammps_triax.runs.record import RunRecord, RunRecordError
+from lammps_triax.model.record import RunRecord, RunRecordError
 
 
 def spec_key(spec: RunSpec) -> str:

@@ -42,7 +42,7 @@ import numpy as np
 from lammps_triax.lammps.mpi import lammps_module
 from lammps_triax.io import atomic_write_json, atomic_write_text
 from lammps_triax.model.specs import Output, RunSpec
-from lammps_triax.runs.record import RunRecord, read_record
+from lammps_triax.model.record import RunRecord, read_record
 from lammps_triax.yade import mapping
 
 SCRIPT = Path(__file__).with_name("yade_triax.py")

@@ -26,7 +26,10 @@ from pathlib import Path
 from typing import Any, Optional
 
 from lammps_triax.io import atomic_write_json
-from lammps_triax.runs.lock import RunFolderError, RunLock
+
+
+class RunFolderError(RuntimeError):
+    """The run folder cannot be used as asked (locked, complete, another spec, a damaged record ...)."""
 
 #: the version of run.json's schema that this package writes (``record_version``)
 SCHEMA_VERSION = 1
@@ -195,17 +198,3 @@ def read_record(folder) -> Optional[RunRecord]:
         return RunRecord.from_directory(folder)
     except FileNotFoundError:
         return None
-
-
-def folder_status(folder) -> str:
-    """``complete`` / ``failed`` / ``running`` (a live process holds it) / ``interrupted`` / ``empty``
-    (no run.json, or one that cannot be read)."""
-    folder = Path(folder)
-    try:
-        rec = RunRecord.from_directory(folder)
-    except (OSError, RunRecordError):
-        return "empty"
-    status = rec.get("status", "empty")
-    if status == "running" and not RunLock(folder).is_locked():
-        return "interrupted"
-    return status
