@@ -81,7 +81,9 @@ def default_calibration(plans: Sequence[PlannedTest]) -> list[str]:
 
 
 def prep_stages(base: RunSpec) -> tuple:
-    """The compression and re-equilibration of ``base`` (at the sample's p0)."""
+    """New preparation stages for a measured test: the compression and re-equilibration of ``base``
+    (defaults where it has none) at the sample's p0 (``p`` unset); model.specs.preparation_stages
+    gives a spec's own."""
     comp = next((s for s in base.stages if s.kind == "compress"), Compress())
     equi = next((s for s in base.stages if s.kind == "equilibrate"), Equilibrate())
     return dataclasses.replace(comp, p=None), dataclasses.replace(equi, p=None)

@@ -480,6 +480,21 @@ def check_rate_or_inertial_number(stage: dict, key: str) -> None:
                         "number: rate = I / (d50 sqrt(rho/p'0)))")
 
 
+#: the stage kinds that prepare a packing (before any shear)
+PREPARATION_KINDS = ("compress", "equilibrate")
+
+
+def preparation_stages(stages) -> tuple:
+    """The leading stages that prepare the packing (kinds :data:`PREPARATION_KINDS`): of a spec's
+    ``stages`` or a plan's (anything with a ``kind``)."""
+    out = []
+    for st in stages:
+        if st.kind not in PREPARATION_KINDS:
+            break
+        out.append(st)
+    return tuple(out)
+
+
 def run_spec_from_dict(d: dict, prefix: str = "") -> RunSpec:
     """Build a RunSpec from a nested dict (one run of a program, defaults already merged)."""
     d = dict(d)

@@ -30,7 +30,7 @@ from typing import Optional
 
 from lammps_triax.io import atomic_write_json, atomic_write_text, read_json
 from lammps_triax.model.program import load_program
-from lammps_triax.model.specs import RunSpec
+from lammps_triax.model.specs import RunSpec, preparation_stages
 from lammps_triax.lammps.plan import RunPlan, build_plan, write_cloud_data
 from lammps_triax.lammps.render import render_deck
 from lammps_triax.runs.folder import clean_run_files, is_run_file
@@ -45,14 +45,6 @@ DECK = "in.lmp"
 PREP_DECK, SHEAR_DECK, SHEAR_LOG = "prep.lmp", "shear.lmp", "log.shear.lammps"
 
 
-def preparation_stages(plan: RunPlan) -> int:
-    """How many leading stages prepare the packing (compress, equilibrate)."""
-    k = 0
-    while k < len(plan.stages) and plan.stages[k].kind in ("compress", "equilibrate"):
-        k += 1
-    return k
-
-
 def export_run(spec: RunSpec, folder, plan: Optional[RunPlan] = None, prepare_serial: bool = False) -> Path:
     """Write one run's deck folder; returns the path of ``in.lmp``.
 
@@ -64,7 +56,7 @@ def export_run(spec: RunSpec, folder, plan: Optional[RunPlan] = None, prepare_se
     plan = plan or build_plan(spec)
     ctx = plan.context()
     ctx["restart_each_stage"] = spec.output.restart_each_stage
-    k = preparation_stages(plan)
+    k = len(preparation_stages(plan.stages))
     if prepare_serial:
         if not spec.output.restart_each_stage:
             raise ValueError(f"{spec.name}: prepare_serial needs output.restart_each_stage = true (the shear deck "

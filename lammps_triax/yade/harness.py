@@ -41,7 +41,7 @@ import numpy as np
 
 from lammps_triax.lammps.mpi import lammps_module
 from lammps_triax.io import atomic_write_json, atomic_write_text
-from lammps_triax.model.specs import Output, RunSpec
+from lammps_triax.model.specs import Output, RunSpec, preparation_stages
 from lammps_triax.model.record import RunRecord, read_record
 from lammps_triax.yade import mapping
 
@@ -151,19 +151,9 @@ def export_state(lmp) -> PackingState:
 
 # ----------------------------------------------------------------------------- the runs
 
-def preparation_stages(spec: RunSpec) -> tuple:
-    """The stages before the first shear stage (compress, equilibrate)."""
-    out = []
-    for st in spec.stages:
-        if st.kind in SHEAR_KINDS:
-            break
-        out.append(st)
-    return tuple(out)
-
-
 def shear_stages(spec: RunSpec) -> list[tuple[int, object]]:
     """(1-based index, stage) of each drained/undrained stage; each starts from the preparation."""
-    n = len(preparation_stages(spec))
+    n = len(preparation_stages(spec.stages))
     return [(i, st) for i, st in enumerate(spec.stages, start=1) if st.kind in SHEAR_KINDS and i > n]
 
 
@@ -179,7 +169,7 @@ def shear_spec(spec: RunSpec, stage, remap: Optional[str] = None, every: Optiona
     num = spec.numerics if remap is None else dataclasses.replace(spec.numerics, remap=remap)
     out = spec.output if every is None else dataclasses.replace(spec.output, history_every=every,
                                                                   restart_each_stage=False, dump_every=None)
-    return spec.replace(stages=preparation_stages(spec) + (stage,), numerics=num, output=out)
+    return spec.replace(stages=preparation_stages(spec.stages) + (stage,), numerics=num, output=out)
 
 
 def prepare(spec: RunSpec, folder: Path, progress: bool = False, cache_dir: Optional[Path] = None) -> Path:
@@ -188,7 +178,7 @@ def prepare(spec: RunSpec, folder: Path, progress: bool = False, cache_dir: Opti
     computed again (``runner.run_spec(first_stage_from)``: the same stage, byte for byte)."""
     from lammps_triax.runs.runner import run_spec
     from lammps_triax.workflows.preparation import first_stage_folder
-    prep = spec.replace(stages=preparation_stages(spec),
+    prep = spec.replace(stages=preparation_stages(spec.stages),
                         output=dataclasses.replace(spec.output, restart_each_stage=True))
     first = first_stage_folder(prep, cache_dir) if cache_dir is not None and Path(cache_dir).is_dir() else None
     rec = run_spec(prep, folder, resume=True, progress=progress, first_stage_from=first)
@@ -210,8 +200,8 @@ def _session(spec: RunSpec, folder: Path, restart: Path, n_prep: int, note: str)
 
 def export_from_restart(spec: RunSpec, restart: Path, folder: Path) -> PackingState:
     """The state stored in ``restart`` (after the preparation), as :func:`export_state` reads it."""
-    n_prep = len(preparation_stages(spec))
-    plan, session = _session(spec.replace(stages=preparation_stages(spec)), folder, restart, n_prep, "export")
+    n_prep = len(preparation_stages(spec.stages))
+    plan, session = _session(spec.replace(stages=preparation_stages(spec.stages)), folder, restart, n_prep, "export")
     try:
         return export_state(session.lmp)
     finally:
@@ -223,7 +213,7 @@ def run_lammps_shear(spec: RunSpec, stage, restart: Path, folder: Path, remap: O
     """One shear stage in LAMMPS from the prepared state; returns its history.csv (a complete one
     for the same spec and restart is reused)."""
     from lammps_triax.lammps.plan import HISTORY_COLUMNS
-    n_prep = len(preparation_stages(spec))
+    n_prep = len(preparation_stages(spec.stages))
     sspec = shear_spec(spec, stage, remap, every)
     key = {"spec": sspec.to_dict(), "restart": str(Path(restart).resolve())}
     rec = read_record(folder) if (folder / "history.csv").exists() else None
