@@ -223,3 +223,24 @@ run {int(3 * t_contact / dt) + int(2e-6 / v0 / dt)}
     L.close()
     e = (v[1, 0] - v[0, 0]) / v0
     assert e == pytest.approx(math.exp(-math.pi * zeta / math.sqrt(1 - zeta ** 2)), rel=0.01)
+
+
+def test_plausible_ranges_lie_inside_the_allowed_ones_and_name_a_source():
+    """Each plausible range (issue: 'each mechanism documents its plausible range with its source')
+    sits inside the parameter's allowed range, includes the baseline where the baseline has one,
+    and says where it comes from."""
+    from lammps_triax.discrepancy.mechanisms import MECHANISMS
+    from lammps_triax.model.specs import Material
+    seen = 0
+    for m in MECHANISMS.values():
+        for p in m.parameters:
+            if p.plausible is None:
+                continue
+            seen += 1
+            lo, hi = p.plausible
+            assert p.lo <= lo < hi <= p.hi, (m.name, p.name)
+            assert p.source, (m.name, p.name)
+            if m.runnable and m.switch is None:
+                assert p.is_plausible(getattr(Material(), p.field)), (m.name, p.name)
+            assert not p.is_plausible(p.hi) or hi == p.hi
+    assert seen >= 6

@@ -17,6 +17,7 @@ from verdicts import constant_answer_passes, verdict as check_verdict
 
 from fake_simulator import fake_run_specs, measured_tests
 from lammps_triax.discrepancy import mechanisms as M
+from lammps_triax.discrepancy.checks import validate_options
 from lammps_triax.discrepancy.options import Options
 from lammps_triax.discrepancy.study import Study, run_study
 from lammps_triax.discrepancy.synthetic import write_measured
@@ -157,3 +158,28 @@ def test_measured_data_errors_are_one_line(tmp_path):
         load_measured(tmp_path / "dat", ["TMD2"])
     with pytest.raises(LabDataMissing):
         load_measured(tmp_path / "empty")
+
+
+def test_a_calibration_worse_than_its_start_keeps_the_baseline(tmp_path, monkeypatch):
+    """Never worse than the start on its own objective: when no evaluation beats the baseline's
+    calibration error, the baseline stands, the held-out gain is 0 and the report says so."""
+    rng = np.random.default_rng(4242)
+    folder = write_measured(tmp_path / "measured", measured_tests(BASE, DEFS, rng))
+    opts = options(figures=False)
+    study = Study(validate_options(folder, BASE, tmp_path / "out", opts), BASE, tmp_path / "out", opts,
+                  log=lambda *a: None, simulate=fake_run_specs)
+    study.match_densities()
+    study.baseline()
+    honest = study.error
+
+    def worse(purpose, t, seeds=None):        # every calibration evaluation 0.1 worse than the baseline
+        e, se = honest(purpose, t, seeds)
+        b, _ = honest("base", t, seeds)
+        return (b + 0.1, se) if purpose.startswith("cal") else (e, se)
+    monkeypatch.setattr(study, "error", worse)
+    cal = study.calibrate("interparticle_friction")
+    assert cal["kept_baseline"] and cal["objective_after"] == cal["objective_before"]
+    assert all(e["objective"] > cal["objective_before"] for e in cal["evaluations"])
+    monkeypatch.setattr(study, "error", honest)
+    g = study.held_out()
+    assert g["gain"] == 0.0 and all(v["error_after"] == v["error_before"] for v in g["per_test"].values())

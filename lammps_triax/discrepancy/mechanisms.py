@@ -66,6 +66,12 @@ class Parameter:
     halfwidth: float
     log: bool = False
     off: Optional[float] = None
+    plausible: Optional[tuple[float, float]] = None   # the physically plausible values (value units)
+    source: str = ""                                   # where that range comes from
+
+    def is_plausible(self, value: float) -> bool:
+        """Whether ``value`` lies in the plausible range (True where none is given)."""
+        return self.plausible is None or self.plausible[0] <= value <= self.plausible[1]
 
     def to_fit(self, value: float) -> float:
         return math.log(value) if self.log else float(value)
@@ -188,24 +194,33 @@ MECHANISMS: dict[str, Mechanism] = {m.name: m for m in (
         "interparticle_friction",
         "Coulomb friction between grains (surface roughness, mineralogy): peak strength, dilatancy and "
         "critical-state friction angle all rise with μ; small-strain stiffness barely changes.",
-        (Parameter("mu", "friction", "μ", "", 0.02, 1.5, step=0.1, halfwidth=0.25),)),
+        (Parameter("mu", "friction", "μ", "", 0.02, 1.5, step=0.1, halfwidth=0.25, plausible=(0.1, 0.7),
+                   source="DEM calibrations of quartz sands use 0.3-0.6 (the study 0.34, Molina 2022 0.51); "
+                          "measured grain-to-grain friction of quartz is lower"),)),
     Mechanism(
         "rolling_resistance",
         "Resistance of grains to rolling (η caps the rolling moment, β its stiffness): the usual stand-in for "
         "grain angularity — more strength and dilatancy, mostly at larger strains.",
-        (Parameter("eta", "eta", "η", "", 0.0, 2.0, step=0.25, halfwidth=0.5),
-         Parameter("beta", "beta", "β", "", 0.0, 2.0, step=0.1, halfwidth=0.3))),
+        (Parameter("eta", "eta", "η", "", 0.0, 2.0, step=0.25, halfwidth=0.5, plausible=(0.0, 1.0),
+                   source="rolling resistance as the stand-in for grain shape: η and β up to about 1 "
+                          "(Rorato et al. 2021 relate them to sphericity)"),
+         Parameter("beta", "beta", "β", "", 0.0, 2.0, step=0.1, halfwidth=0.3, plausible=(0.0, 1.0),
+                   source="as η"))),
     Mechanism(
         "contact_stiffness",
         "Contact modulus Ec (kn = 2 Ec R_eff): scales the elastic, small-strain stiffness at every pressure "
         "alike; little effect on strength.",
-        (Parameter("Ec", "Ec", "Ec", "Pa", 1e7, 5e10, step=math.log(2.0), halfwidth=1.2, log=True),)),
+        (Parameter("Ec", "Ec", "Ec", "Pa", 1e7, 5e10, step=math.log(2.0), halfwidth=1.2, log=True, plausible=(1e8, 3e10),
+                   source="linear-spring DEM moduli of sands, 10^8-10^10 Pa; quartz's Young's modulus (about "
+                          "70-95 GPa) bounds a contact modulus from above"),)),
     Mechanism(
         "hertz_mindlin",
         "Non-linear Hertz normal and Mindlin tangential contact: contact stiffness grows with contact force, "
         "so the sample stiffness grows with pressure (E ∝ p′^n with larger n). Parameter: the pressure p_ref at "
         "which a contact is as stiff as the linear one.",
-        (Parameter("p_ref", "hertz_p_ref", "p_ref", "Pa", 5e3, 2e7, step=math.log(2.0), halfwidth=1.5, log=True),),
+        (Parameter("p_ref", "hertz_p_ref", "p_ref", "Pa", 5e3, 2e7, step=math.log(2.0), halfwidth=1.5, log=True,
+                   plausible=(1e4, 2e6), source="a reference pressure within the range of the tests' p′0 "
+                                            "(10-2000 kPa) keeps the matched Hertz contact near the linear one"),),
         new_physics=True, switch=_hertz_on),
     Mechanism(
         "viscous_damping",
@@ -217,7 +232,9 @@ MECHANISMS: dict[str, Mechanism] = {m.name: m for m in (
         "cohesion",
         "Adhesion between grains (DMT: Hertz contact plus a pull-off force 4πγR_eff; capillary bridges, fines, "
         "cementation): tensile strength, more strength and stiffness at low pressure than at high.",
-        (Parameter("gamma", "surface_energy", "γ", "J/m2", 0.0, 500.0, step=20.0, halfwidth=40.0, off=0.0),),
+        (Parameter("gamma", "surface_energy", "γ", "J/m2", 0.0, 500.0, step=20.0, halfwidth=40.0, off=0.0,
+                   plausible=(0.0, 1.0), source="surface energy of clean quartz is of order 0.1-1 J/m2; a "
+                                               "clean uniform sand shows no cohesion in a triaxial test"),),
         new_physics=True, switch=_hertz_on,
         note="switching it on also switches on the Hertz contact (DMT needs it), matched at the reference pressure"),
     Mechanism(
@@ -255,7 +272,8 @@ def library_table() -> str:
                     "off (linear contact)" if m.switch is not None else f"baseline {_baseline(p.field):g}")
             where = f", material.{p.field}" if p.field else ""
             lines.append(f"    {p.symbol} ({p.name}{where}): {base}, range [{p.lo:g}, {p.hi:g}] {p.unit}"
-                         + (" (log axis)" if p.log else ""))
+                         + (" (log axis)" if p.log else "")
+                         + (f"; plausible [{p.plausible[0]:g}, {p.plausible[1]:g}]: {p.source}" if p.plausible else ""))
         if m.note:
             lines.append(f"    note: {m.note}")
     return "\n".join(lines)

@@ -232,8 +232,13 @@ def write_report(study, res: dict, path: Path, figs: Sequence[Path]) -> None:
               f"{get(cal['mechanism']).meaning}", "",
               f"Fitted on {', '.join(cal['calibration_tests'])} (seeds {cal['seeds']}) with {cal['method']}: "
               + ", ".join(f"{k} = {v:.4g}" for k, v in cal["fitted"].items())
-              + f"; calibration error {cal['objective_before']:.4f} → {cal['objective_after']:.4f}.", "",
-              "| # | parameters | error |", "|---|---|---|"]
+              + f"; calibration error {cal['objective_before']:.4f} → {cal['objective_after']:.4f}.", ""]
+        if cal.get("kept_baseline"):
+            L += ["No evaluation beat the baseline on the calibration tests: the baseline is kept (held-out gain 0).", ""]
+        for k, v in (cal.get("outside_plausible") or {}).items():
+            L += [f"**{k} = {v['value']:.4g} is outside its plausible range [{v['plausible'][0]:g}, {v['plausible'][1]:g}]** "
+                  f"({v['source']}): the mechanism fits, but not as the physics it stands for.", ""]
+        L += ["| # | parameters | error |", "|---|---|---|"]
         for e in cal["evaluations"]:
             L.append(f"| {e['index']} | {', '.join(f'{k} = {v:.4g}' for k, v in e['values'].items())} | {e['objective']:.4f} |")
         g = res["held_out"]

@@ -355,14 +355,27 @@ class Study:
             method = "scipy.optimize.minimize(method='Nelder-Mead')"
         best = min(evals, key=lambda e: e["objective"])
         base_err = {t.id: self.error("base", t, o.calibration_seeds)[0] for t in cal}
+        before = float(np.mean(list(base_err.values())))
+        # never worse than the start on its own objective: then the baseline stands (and the
+        # held-out step measures the baseline, gain 0)
+        kept_baseline = not best["objective"] <= before
         self.calibration = {
             "mechanism": name, "method": method, "parameters": [p.name for p in params],
             "bounds_fit_coordinates": lo_hi, "start": start, "fitted": best["values"], "best_tag": best["tag"],
-            "objective_before": float(np.mean(list(base_err.values()))), "objective_after": best["objective"],
+            "objective_before": before, "objective_after": before if kept_baseline else best["objective"],
+            "kept_baseline": kept_baseline,
+            "outside_plausible": {p.name: {"value": best["values"][p.name], "plausible": list(p.plausible),
+                                           "source": p.source}
+                                  for p in params if not p.is_plausible(best["values"][p.name])},
             "calibration_tests": [t.id for t in cal], "seeds": list(o.calibration_seeds), "evaluations": evals,
-            "spec_material": dataclasses.asdict(mech.apply(self.base, best["values"], self.ctx).material)}
+            "spec_material": dataclasses.asdict(self.calibrated_spec(mech, best["values"], kept_baseline).material)}
         self._timed("calibrate", t0)
         return self.calibration
+
+    def calibrated_spec(self, mech, values: dict, kept_baseline: bool) -> RunSpec:
+        """The model after calibration: the mechanism at ``values``, or the baseline where the
+        calibration found nothing better than it."""
+        return self.base if kept_baseline else mech.apply(self.base, values, self.ctx)
 
     # ----------------------------------------------------------------- 6. held-out gain
     def held_out(self) -> dict:
@@ -370,7 +383,7 @@ class Study:
         t0 = time.perf_counter()
         o = self.options
         mech = get(self.calibration["mechanism"])
-        spec = mech.apply(self.base, self.calibration["fitted"], self.ctx)
+        spec = self.calibrated_spec(mech, self.calibration["fitted"], self.calibration.get("kept_baseline", False))
         held = [t for t in self.tests if t.role == "held-out"]
         if not held:
             raise SpecError("no held-out tests: give fewer calibration tests")
