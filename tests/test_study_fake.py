@@ -183,3 +183,22 @@ def test_a_calibration_worse_than_its_start_keeps_the_baseline(tmp_path, monkeyp
     monkeypatch.setattr(study, "error", honest)
     g = study.held_out()
     assert g["gain"] == 0.0 and all(v["error_after"] == v["error_before"] for v in g["per_test"].values())
+
+
+def test_gp_calibration_in_the_study_finds_the_hidden_friction(tmp_path):
+    """--calibration gp: the surrogate fits the hidden friction on the calibration tests within its
+    budget, never worse than the start, with an interval covering its result and no bound flag."""
+    rng = np.random.default_rng(4343)
+    value = draw("interparticle_friction", rng)
+    model = M.get("interparticle_friction").apply(BASE, {"mu": value}, M.Context())
+    folder = write_measured(tmp_path / "measured", measured_tests(model, DEFS, rng))
+    opts = dataclasses.replace(options(figures=False), calibration="gp", calibration_budget=8)
+    study = run_study(folder, BASE, tmp_path / "out", opts, log=lambda *a: None, simulate=fake_run_specs)
+    cal = study.res["calibration"]
+    assert study.res["cause"] == "interparticle_friction" and cal["method"].startswith("gp_calibration")
+    assert len(cal["evaluations"]) == 8
+    assert cal["fitted"]["mu"] == pytest.approx(value, rel=TOLERANCE["interparticle_friction"])
+    assert cal["objective_after"] <= cal["objective_before"]
+    lo, hi = cal["surrogate"]["interval"]["mu"]
+    assert lo <= cal["fitted"]["mu"] <= hi and not cal["surrogate"]["on_bound"]["mu"]
+    assert study.res["gain"] > 0

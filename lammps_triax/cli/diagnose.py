@@ -22,6 +22,7 @@ def _diagnose(args) -> int:
                    mechanisms=args.mechanisms, maxiter=args.maxiter, jobs=args.jobs, scheduler=args.scheduler,
                    p_ref=args.p_ref * 1e3 if args.p_ref else None, measured_scatter=args.measured_scatter,
                    lab_noise_kPa=args.lab_noise_kPa, liquefied_fraction=args.liquefied_fraction,
+                   calibration=args.calibration, calibration_budget=args.calibration_budget,
                    runs_dir=str(args.runs_dir) if args.runs_dir else None, figures=not args.no_figures)
     res = diagnose(args.measured_dir, args.baseline, args.out, opts)
     gain = f"{100 * res['gain']:.0f} %" if res["gain"] is not None else "–"
@@ -65,6 +66,11 @@ def register(sub) -> None:
     d.add_argument("--limit-p", type=float, default=default("limit_p_kPa"), help="kPa, pressure of the DEM limit void ratios")
     d.add_argument("--measured-scatter", type=float, default=default("measured_scatter"),
                    help="specimen scatter of the measured data relative to one DEM seed's (default 1)")
+    d.add_argument("--calibration", choices=("bounded", "gp"), default=default("calibration"),
+                   help="bounded: scipy's bounded search (--maxiter evaluations); gp: the Gaussian-process surrogate "
+                        "(lammps_triax/discrepancy/gp_calibration.py), --calibration-budget evaluations")
+    d.add_argument("--calibration-budget", type=int, default=default("calibration_budget"),
+                   help="evaluations of --calibration gp (default 10 per fitted parameter)")
     d.add_argument("--lab-noise-kPa", type=float, default=default("lab_noise_kPa"),
                    help="absolute resolution of the measured stresses, kPa (noise floor; default 1)")
     d.add_argument("--liquefied-fraction", type=float, default=default("liquefied_fraction"),

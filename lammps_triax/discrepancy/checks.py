@@ -139,6 +139,11 @@ def validate_options(measured, baseline, out, options) -> list:
     if not (isinstance(options.lab_noise_kPa, (int, float)) and np.isfinite(options.lab_noise_kPa)
             and options.lab_noise_kPa >= 0):
         raise SpecError(f"--lab-noise-kPa {options.lab_noise_kPa!r}: give a stress resolution >= 0 in kPa")
+    if options.calibration not in ("bounded", "gp"):
+        raise SpecError(f"--calibration {options.calibration!r}: use 'bounded' or 'gp'")
+    if options.calibration_budget is not None and not (isinstance(options.calibration_budget, int)
+                                                       and options.calibration_budget >= 2):
+        raise SpecError(f"--calibration-budget {options.calibration_budget!r}: give at least 2 evaluations")
     if not (isinstance(options.liquefied_fraction, (int, float)) and 0 <= options.liquefied_fraction < 1):
         raise SpecError(f"--liquefied-fraction {options.liquefied_fraction!r}: give a fraction of p′0 in [0, 1)")
     for key, v in (("--jobs", options.jobs), ("--maxiter", options.maxiter)):

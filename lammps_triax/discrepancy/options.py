@@ -15,6 +15,7 @@ from lammps_triax.model.validation import SpecError
 
 Matching = Literal["relative_density", "void_ratio"]
 Density = Literal["lookup", "per_specimen"]
+Calibration = Literal["bounded", "gp"]
 
 
 @dataclass
@@ -39,6 +40,8 @@ class Options:
     p_ref: Optional[float] = None              # Pa, Hertz switch-on pressure (default: geometric mean of the p′0)
     alpha: float = 0.05
     maxiter: int = 10                          # optimiser evaluations
+    calibration: Calibration = "bounded"      # gp: the GP surrogate (gp_calibration.py); bounded: scipy's search
+    calibration_budget: Optional[int] = None   # evaluations of the GP calibration (default 10 per parameter)
     jobs: int = 2
     scheduler: Optional[str] = None            # a Dask scheduler or cluster spec (lammps_triax.workflows.executor)
     lab_noise_rel: float = 0.01                # measurement noise of lab features (relative, stresses and moduli)

@@ -55,6 +55,7 @@ from lammps_triax.discrepancy.checks import validate_options
 from lammps_triax.discrepancy.curves import curve_error, curve_features, model_error, rank_feature_names
 from lammps_triax.discrepancy.design import PlannedTest, Simulate, baseline_spec, plan_tests, shear_rate, spec_for_test, sweep_simulate
 from lammps_triax.discrepancy.features import curve_from_history
+from lammps_triax.discrepancy.gp_calibration import calibrate as gp_calibrate
 from lammps_triax.discrepancy.matching import DensityLookup, density_lookups, match_tests, per_specimen_mu, prepared_void_ratio
 from lammps_triax.discrepancy.mechanisms import Context, get
 from lammps_triax.discrepancy.noise import e0_scatter, noise_covariance, noise_table, sigma_d
@@ -329,21 +330,35 @@ class Study:
             lo_hi.append((max(a, blo), min(b, bhi)))
         evals: list[dict] = []
 
-        def objective(u) -> float:
-            u = np.atleast_1d(u)
-            vals = {p.name: p.clip(p.from_fit(float(x))) for p, x in zip(params, u)}
-            spec = mech.apply(self.base, vals, self.ctx)
-            tag = f"cal{len(evals)}"
-            self.simulate(self.requests(spec, tag, cal, o.calibration_seeds))
-            per = {t.id: self.error(tag, t, o.calibration_seeds)[0] for t in cal}
-            obj = float(np.mean(list(per.values())))
-            obj = obj if np.isfinite(obj) else float("inf")
-            evals.append({"index": len(evals), "values": vals, "objective": obj, "tag": tag, "per_test": per})
-            self.log(f"  calibration {len(evals)}: {', '.join(f'{k} = {v:.4g}' for k, v in vals.items())} "
-                     f"-> error {obj:.4f}")
-            return obj
+        def batch(points) -> list[float]:
+            """Evaluate several points at once (their runs in one batch of the executor)."""
+            todo = []
+            for u in points:
+                u = np.atleast_1d(u)
+                vals = {p.name: p.clip(p.from_fit(float(x))) for p, x in zip(params, u)}
+                tag = f"cal{len(evals) + len(todo)}"
+                todo.append((vals, tag, mech.apply(self.base, vals, self.ctx)))
+            self.simulate([r for vals, tag, spec in todo for r in self.requests(spec, tag, cal, o.calibration_seeds)])
+            out = []
+            for vals, tag, _ in todo:
+                per = {t.id: self.error(tag, t, o.calibration_seeds)[0] for t in cal}
+                obj = float(np.mean(list(per.values())))
+                obj = obj if np.isfinite(obj) else float("inf")
+                evals.append({"index": len(evals), "values": vals, "objective": obj, "tag": tag, "per_test": per})
+                self.log(f"  calibration {len(evals)}: {', '.join(f'{k} = {v:.4g}' for k, v in vals.items())} "
+                         f"-> error {obj:.4f}")
+                out.append(obj)
+            return out
 
-        if len(params) == 1:
+        def objective(u) -> float:
+            return batch([u])[0]
+
+        surrogate = None
+        if o.calibration == "gp":
+            x0 = [min(max(params[i].to_fit(start[p.name]), lo_hi[i][0]), lo_hi[i][1]) for i, p in enumerate(params)]
+            surrogate = gp_calibrate(batch, lo_hi, x0, budget=o.calibration_budget or None)
+            method = f"gp_calibration.calibrate ({surrogate.method}, {surrogate.n_evaluations} evaluations)"
+        elif len(params) == 1:
             (a, b), = lo_hi
             optimize.minimize_scalar(objective, bounds=(a, b), method="bounded",
                                      options={"xatol": 0.05 * params[0].halfwidth, "maxiter": o.maxiter})
@@ -354,6 +369,8 @@ class Study:
                               options={"maxfev": o.maxiter, "xatol": 0.02, "fatol": 1e-3})
             method = "scipy.optimize.minimize(method='Nelder-Mead')"
         best = min(evals, key=lambda e: e["objective"])
+        if surrogate is not None:       # the surrogate's noise-aware choice among the evaluated points
+            best = next(e for e in evals if np.allclose([p.to_fit(e["values"][p.name]) for p in params], surrogate.x))
         base_err = {t.id: self.error("base", t, o.calibration_seeds)[0] for t in cal}
         before = float(np.mean(list(base_err.values())))
         # never worse than the start on its own objective: then the baseline stands (and the
@@ -367,6 +384,11 @@ class Study:
             "outside_plausible": {p.name: {"value": best["values"][p.name], "plausible": list(p.plausible),
                                            "source": p.source}
                                   for p in params if not p.is_plausible(best["values"][p.name])},
+            "surrogate": None if surrogate is None else {
+                "predicted": surrogate.predicted, "noise_sd": surrogate.noise_sd,
+                "interval": {p.name: [p.from_fit(a), p.from_fit(b)] for p, (a, b) in zip(params, surrogate.interval)},
+                "on_bound": {p.name: ob for p, ob in zip(params, surrogate.on_bound)},
+                "fell_back_to_start": surrogate.fell_back_to_start, "notes": surrogate.notes},
             "calibration_tests": [t.id for t in cal], "seeds": list(o.calibration_seeds), "evaluations": evals,
             "spec_material": dataclasses.asdict(self.calibrated_spec(mech, best["values"], kept_baseline).material)}
         self._timed("calibrate", t0)
