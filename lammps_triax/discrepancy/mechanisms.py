@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Optional
 
@@ -182,7 +182,27 @@ class Mechanism:
 
 
 def _hertz_on(spec: RunSpec, ctx: Context) -> dict:
+    # already Hertz (hertz_mindlin applied before cohesion): keep its p_ref, do not reset it to ctx's
+    if spec.material.normal_model == "hertz":
+        return {}
     return {"normal_model": "hertz", "hertz_p_ref": ctx.p_ref}
+
+
+def apply_all(spec: RunSpec, mechs_values: Sequence[tuple[str, Mapping[str, float]]],
+              ctx: Context = Context()) -> RunSpec:
+    """``spec`` with several mechanisms on, applied in sequence: ``[(name, {parameter: value}), ...]``.
+
+    Order does not matter for the given values: a switch never overrides a field an earlier
+    mechanism set (cohesion's switch leaves hertz_mindlin's p_ref; hertz_mindlin's values are set
+    on top of cohesion's Hertz), checked at the end."""
+    for name, values in mechs_values:
+        spec = get(name).apply(spec, values, ctx)
+    for name, values in mechs_values:
+        m = get(name)
+        for pname, v in values.items():
+            if getattr(spec.material, m.param(pname).field) != float(v):
+                raise ValueError(f"{name}.{pname} = {v:g} was overridden by a later mechanism")
+    return spec
 
 
 def _baseline(name: str) -> float:

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from lammps_triax.discrepancy.joint import combinations, mechanisms_summary, not_separable, parameter_of
 from lammps_triax.discrepancy.mechanisms import get
 from lammps_triax.discrepancy.noise import chi2_shares
 from lammps_triax.io import atomic_output, atomic_write_text
@@ -74,6 +75,8 @@ def diagnosis(study) -> dict:
         "discrepancies": disc.head(60).to_dict("records") if len(disc) else [],
         "ranking": rank,
         "cause": r.winner if r is not None else None,
+        "mechanisms": mechanisms_summary(study),
+        "combinations": combinations(study),
         "fitted_parameters": cal["fitted"] if cal else None,
         "calibration": cal,
         "error_before": g["error_before"] if g else None,
@@ -155,7 +158,7 @@ def write_figures(study, folder: Path) -> list[Path]:
         ax.plot([e["values"][pname] for e in ev], [e["objective"] for e in ev], "o")
         ax.set_xlabel(pname)
         ax.set_ylabel("mean curve error (calibration tests)")
-        if get(study.calibration["mechanism"]).param(pname).log:
+        if parameter_of(study.calibration["mechanisms"], pname).log:
             ax.set_xscale("log")
         ax.grid(alpha=0.3)
         save(fig, "calibration.png")
@@ -183,11 +186,38 @@ def _fmt(v, nd=3) -> str:
     return str(v)
 
 
+def cause_line(res: dict) -> str:
+    """The report's first line: the named cause, or the selected mechanisms in the order added; a
+    mechanism not separable from other candidates is named with them ("a or b"), never alone."""
+    mechs = res.get("mechanisms") or []
+    if not mechs:
+        return f"**Cause:** {res['cause'] or 'none named'}"
+    parts = [m["name"] if not m["not_separable_from"] else
+             f"one of {' or '.join([m['name'], *m['not_separable_from']])} (not separable by these features)"
+             for m in mechs]
+    label = "Cause" if len(mechs) == 1 else "Causes (calibrated jointly, in the order added)"
+    return f"**{label}:** {' + '.join(parts)}"
+
+
+def _combinations(res: dict) -> list[str]:
+    """The table of every combination the forward selection tried."""
+    L = ["", "## Combinations tried (forward selection, extended BIC)", "",
+         "Each set on the forward path is calibrated jointly and held out; the others are not "
+         "(a full calibration each, for sets the criterion rejected).", "",
+         "| mechanisms | k | χ² | EBIC | calibration error | held-out error | |", "|---|---|---|---|---|---|---|"]
+    for c in res["combinations"]:
+        ho = c["held_out_error"]
+        L.append(f"| {' + '.join(c['mechanisms'])} | {c['k']} | {_fmt(c['chi2'], 4)} | {_fmt(c['ebic'], 4)} | "
+                 f"{_fmt(c['calibration_error'], 4)} | {'–' if ho is None else f'{_fmt(ho[0], 4)} ± {_fmt(ho[1], 2)}'} | "
+                 f"{'**selected**' if c['selected'] else c['reason'] or ''} |")
+    return L
+
+
 def write_report(study, res: dict, path: Path, figs: Sequence[Path]) -> None:
     """report.md of a study (written atomically)."""
     L = ["# Diagnosis: measured vs simulated", ""]
     r = res["ranking"]
-    L += [f"**Cause:** {res['cause'] or 'none named'} — {r['decision'] if r else ''}", ""]
+    L += [f"{cause_line(res)} — {r['decision'] if r else ''}", ""]
     if res["gain"] is not None:
         g = res["held_out"]
         L += [f"**Held-out gain:** {100 * g['gain']:.0f} % ± {100 * g['gain_se']:.0f} % "
@@ -219,17 +249,24 @@ def write_report(study, res: dict, path: Path, figs: Sequence[Path]) -> None:
         if r.get("selection"):
             s = r["selection"]
             L += ["", f"Further mechanisms by the extended BIC (selection.py): {s['description']}. "
-                  f"Selected: {', '.join(s['selected'])}." + (" Some are not separable by these features."
-                                                              if s["ambiguous"] else "")]
+                  f"Selected (calibrated jointly): {', '.join(s['selected'])}." + (" Some are not separable by these features."
+                                                                                 if s["ambiguous"] else "")]
         if r.get("chi2_shares"):
             L += ["", "Features that carry most of χ² (d = measured − simulated in noise units; floors in "
                   "lammps_triax/discrepancy/noise.py):", "", "| feature | d | share of χ² | cumulative |", "|---|---|---|---|"]
             for s in r["chi2_shares"]:
                 L.append(f"| {s['feature']} | {_fmt(s['d'], 2)} | {100 * s['share']:.1f} % | {100 * s['cumulative']:.0f} % |")
+    if res.get("combinations"):
+        L += _combinations(res)
     cal = res["calibration"]
     if cal:
-        L += ["", f"## Extension and calibration: {cal['mechanism']}", "",
-              f"{get(cal['mechanism']).meaning}", "",
+        L += ["", f"## Extension and calibration: {cal['mechanism']}", ""]
+        L += [f"{get(m).meaning}" if len(cal["mechanisms"]) == 1 else f"- {m}: {get(m).meaning}" for m in cal["mechanisms"]]
+        for m in res["mechanisms"]:
+            if m["not_separable_from"]:
+                L += ["", f"{m['name']} is not separable from {', '.join(m['not_separable_from'])} by these features: "
+                      "the data do not tell which of them it is."]
+        L += ["",
               f"Fitted on {', '.join(cal['calibration_tests'])} (seeds {cal['seeds']}) with {cal['method']}: "
               + ", ".join(f"{k} = {v:.4g}" for k, v in cal["fitted"].items())
               + f"; calibration error {cal['objective_before']:.4f} → {cal['objective_after']:.4f}.", ""]

@@ -69,6 +69,7 @@ class SelectionResult:
     n_features: int
     chi2_total: float
     features: list[str] = field(default_factory=list)
+    start: Combination | None = None   # the start set alone, as fitted before the first step
 
     @property
     def tried(self) -> list[Combination]:
@@ -145,7 +146,7 @@ def forward_select(d, signatures: Mapping[str, object], cov: np.ndarray | None =
     dw = whiten(dv[ok])
     sw = {m: whiten(a[ok]) for m, a in mats.items()}
     chosen = tuple(start)
-    current = _fit(chosen, dw, sw, n)
+    current = first = _fit(chosen, dw, sw, n)
     steps = []
     while len(chosen) < max_mechanisms:
         left = [m for m in signatures if m not in chosen]
@@ -162,4 +163,4 @@ def forward_select(d, signatures: Mapping[str, object], cov: np.ndarray | None =
         chosen, current = best.mechanisms, best
     labels = names or [str(i) for i in range(len(dv))]
     return SelectionResult(chosen, current, tuple(steps), n, float(dw @ dw),
-                           features=[labels[i] for i in np.flatnonzero(ok)])
+                           features=[labels[i] for i in np.flatnonzero(ok)], start=first)

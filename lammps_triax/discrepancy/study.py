@@ -25,11 +25,16 @@ original ``.dat`` files) and a baseline program, :func:`run_study` runs the step
    discrepancy vector (weighted least squares, noise units σ_d = √(σ² (s² + 1/n_seeds) + σ_lab²))
    and names the winner with its explained fraction and the runner-up, or says "no significant
    discrepancy" / "not explained".
-5. **Calibration** (:meth:`Study.calibrate`).  The winner switched on and its parameter(s) fitted on
-   the calibration tests with scipy (bounded Brent for one parameter, Nelder–Mead for more) on
-   the mean curve error, starting from the ranking's linear estimate; every evaluation is kept.
+5. **Calibration** (:meth:`Study.calibrate_path`, :mod:`.joint`).  The winner switched on and its
+   parameter(s) fitted on the calibration tests with scipy (bounded Brent for one parameter,
+   Nelder–Mead for more, or the ``gp`` surrogate) on the mean curve error, starting from the
+   ranking's linear estimate; every evaluation is kept.  Where the forward selection (extended
+   BIC, :mod:`.selection`) adds mechanisms to the winner, every nested set on its path is then
+   calibrated jointly (all its parameters in one vector), the selected set being the model.
 6. **Held-out gain** (:meth:`Study.held_out`): curve error before (baseline) and after
-   (calibrated) per held-out test, mean over seeds ± seed scatter, ``gain = 1 − after/before``.
+   (calibrated selected set) per held-out test, mean over seeds ± seed scatter,
+   ``gain = 1 − after/before``; and the held-out error of every other set on the forward path
+   (:func:`~.joint.hold_out_path`).
 
 Every simulation goes through one injectable simulator (``simulate``, default
 :func:`~.design.sweep_simulate`: LAMMPS through :func:`lammps_triax.workflows.sweep.run_specs`);
@@ -50,12 +55,11 @@ from typing import NamedTuple, Optional
 import numpy as np
 import pandas as pd
 
-from lammps_triax.discrepancy import discrepancies as D
+from lammps_triax.discrepancy import discrepancies as D, joint
 from lammps_triax.discrepancy.checks import validate_options
 from lammps_triax.discrepancy.curves import curve_error, curve_features, model_error, rank_feature_names
 from lammps_triax.discrepancy.design import PlannedTest, Simulate, baseline_spec, plan_tests, shear_rate, spec_for_test, sweep_simulate
 from lammps_triax.discrepancy.features import curve_from_history
-from lammps_triax.discrepancy.gp_calibration import calibrate as gp_calibrate
 from lammps_triax.discrepancy.matching import DensityLookup, density_lookups, match_tests, per_specimen_mu, prepared_void_ratio
 from lammps_triax.discrepancy.mechanisms import Context, get
 from lammps_triax.discrepancy.noise import e0_scatter, noise_covariance, noise_table, sigma_d
@@ -109,7 +113,8 @@ class Study:
         self.d: Optional[pd.Series] = None
         self.ranking: Optional[RankingResult] = None
         self.selection: Optional[SelectionResult] = None   # further mechanisms the residual asks for (EBIC)
-        self.calibration: Optional[dict] = None
+        self.calibration: Optional[dict] = None          # the selected set's (the model held out)
+        self.path: list[dict] = []                       # every set on the forward path, calibrated and held out
         self.gain: Optional[dict] = None
         self.res: Optional[dict] = None
         self.failures: list[str] = []
@@ -296,116 +301,39 @@ class Study:
             self.excluded, self.d = {}, d
         cov = noise_covariance(list(self.d.index), self.tests, self.sig_density, self.density_nuisance)
         self.ranking = ranker(self.d, sigs, cov=cov, alpha=self.options.alpha)
-        # reported beside the ranking: which further candidates the residual is worth, by the
-        # extended BIC, and which cannot be told apart (the named cause and its calibration are the
-        # ranking's winner's)
+        # which further candidates the residual is worth, by the extended BIC, and which cannot be
+        # told apart: the sets on its forward path are calibrated jointly (joint.py), the selected
+        # one is the model
         self.selection = forward_select(self.d, sigs, cov=cov, start=(self.ranking.winner,)) \
             if self.ranking.winner in sigs else None
         return self.ranking
 
     # ----------------------------------------------------------------- 5. calibration
-    def calibrate(self, name: Optional[str] = None) -> dict:
-        """Fit the mechanism's parameters on the calibration tests (every evaluation recorded)."""
-        from scipy import optimize
-        t0 = time.perf_counter()
-        o = self.options
+    def calibrate(self, name=None, delta_u: Optional[dict] = None) -> dict:
+        """Fit the parameters of a mechanism, or of a tuple of mechanisms jointly, on the calibration
+        tests (every evaluation recorded; :func:`~.joint.calibrate`); default: the ranking's winner."""
         name = name or (self.ranking.winner if self.ranking else None)
         if name is None:
             raise SpecError("no mechanism to calibrate")
-        mech = get(name)
-        cal = [t for t in self.tests if t.role == "calibration"]
-        du = float(self.ranking.delta_theta[name][0]) if self.ranking and name in self.ranking.delta_theta else 0.0
-        du = float(np.clip(du, -4 * abs(self.sig_steps.get(name, 1.0)), 4 * abs(self.sig_steps.get(name, 1.0))))
-        start = mech.start(self.base, du, self.ctx)
-        params = mech.fitted
-        base_vals = mech.values(self.base)
-        lo_hi = []
-        for p in params:
-            c = p.to_fit(start[p.name])
-            a, b = c - p.halfwidth, c + p.halfwidth
-            if p.off is None and not (mech.switch is not None and not mech.is_on(self.base)):
-                u0 = p.to_fit(base_vals[p.name])        # a tuned parameter: the baseline stays inside
-                a, b = min(a, u0), max(b, u0)
-            blo, bhi = p.fit_bounds()
-            lo_hi.append((max(a, blo), min(b, bhi)))
-        evals: list[dict] = []
-
-        def batch(points) -> list[float]:
-            """Evaluate several points at once (their runs in one batch of the executor)."""
-            todo = []
-            for u in points:
-                u = np.atleast_1d(u)
-                vals = {p.name: p.clip(p.from_fit(float(x))) for p, x in zip(params, u)}
-                tag = f"cal{len(evals) + len(todo)}"
-                todo.append((vals, tag, mech.apply(self.base, vals, self.ctx)))
-            self.simulate([r for vals, tag, spec in todo for r in self.requests(spec, tag, cal, o.calibration_seeds)])
-            out = []
-            for vals, tag, _ in todo:
-                per = {t.id: self.error(tag, t, o.calibration_seeds)[0] for t in cal}
-                obj = float(np.mean(list(per.values())))
-                obj = obj if np.isfinite(obj) else float("inf")
-                evals.append({"index": len(evals), "values": vals, "objective": obj, "tag": tag, "per_test": per})
-                self.log(f"  calibration {len(evals)}: {', '.join(f'{k} = {v:.4g}' for k, v in vals.items())} "
-                         f"-> error {obj:.4f}")
-                out.append(obj)
-            return out
-
-        def objective(u) -> float:
-            return batch([u])[0]
-
-        surrogate = None
-        if o.calibration == "gp":
-            x0 = [min(max(params[i].to_fit(start[p.name]), lo_hi[i][0]), lo_hi[i][1]) for i, p in enumerate(params)]
-            surrogate = gp_calibrate(batch, lo_hi, x0, budget=o.calibration_budget or None)
-            method = f"gp_calibration.calibrate ({surrogate.method}, {surrogate.n_evaluations} evaluations)"
-        elif len(params) == 1:
-            (a, b), = lo_hi
-            optimize.minimize_scalar(objective, bounds=(a, b), method="bounded",
-                                     options={"xatol": 0.05 * params[0].halfwidth, "maxiter": o.maxiter})
-            method = "scipy.optimize.minimize_scalar(method='bounded')"
-        else:
-            x0 = [min(max(params[i].to_fit(start[p.name]), lo_hi[i][0]), lo_hi[i][1]) for i, p in enumerate(params)]
-            optimize.minimize(objective, x0, method="Nelder-Mead", bounds=lo_hi,
-                              options={"maxfev": o.maxiter, "xatol": 0.02, "fatol": 1e-3})
-            method = "scipy.optimize.minimize(method='Nelder-Mead')"
-        best = min(evals, key=lambda e: e["objective"])
-        if surrogate is not None:       # the surrogate's noise-aware choice among the evaluated points
-            best = next(e for e in evals if np.allclose([p.to_fit(e["values"][p.name]) for p in params], surrogate.x))
-        base_err = {t.id: self.error("base", t, o.calibration_seeds)[0] for t in cal}
-        before = float(np.mean(list(base_err.values())))
-        # never worse than the start on its own objective: then the baseline stands (and the
-        # held-out step measures the baseline, gain 0)
-        kept_baseline = not best["objective"] <= before
-        self.calibration = {
-            "mechanism": name, "method": method, "parameters": [p.name for p in params],
-            "bounds_fit_coordinates": lo_hi, "start": start, "fitted": best["values"], "best_tag": best["tag"],
-            "objective_before": before, "objective_after": before if kept_baseline else best["objective"],
-            "kept_baseline": kept_baseline,
-            "outside_plausible": {p.name: {"value": best["values"][p.name], "plausible": list(p.plausible),
-                                           "source": p.source}
-                                  for p in params if not p.is_plausible(best["values"][p.name])},
-            "surrogate": None if surrogate is None else {
-                "predicted": surrogate.predicted, "noise_sd": surrogate.noise_sd,
-                "interval": {p.name: [p.from_fit(a), p.from_fit(b)] for p, (a, b) in zip(params, surrogate.interval)},
-                "on_bound": {p.name: ob for p, ob in zip(params, surrogate.on_bound)},
-                "fell_back_to_start": surrogate.fell_back_to_start, "notes": surrogate.notes},
-            "calibration_tests": [t.id for t in cal], "seeds": list(o.calibration_seeds), "evaluations": evals,
-            "spec_material": dataclasses.asdict(self.calibrated_spec(mech, best["values"], kept_baseline).material)}
-        self._timed("calibrate", t0)
+        self.calibration = joint.calibrate(self, (name,) if isinstance(name, str) else tuple(name), delta_u)
         return self.calibration
 
-    def calibrated_spec(self, mech, values: dict, kept_baseline: bool) -> RunSpec:
-        """The model after calibration: the mechanism at ``values``, or the baseline where the
-        calibration found nothing better than it."""
-        return self.base if kept_baseline else mech.apply(self.base, values, self.ctx)
+    def calibrate_path(self) -> list[dict]:
+        """Every set on the forward selection's path calibrated, the selected set last (the
+        study's model; :func:`~.joint.calibrate_path`)."""
+        return joint.calibrate_path(self)
+
+    def calibrated_spec(self, cal: dict) -> RunSpec:
+        """The model after calibration ``cal``: its mechanisms at the fitted values, or the baseline
+        where the calibration found nothing better than it."""
+        return joint.calibrated_spec(self, cal)
 
     # ----------------------------------------------------------------- 6. held-out gain
     def held_out(self) -> dict:
         """Curve errors before/after on the held-out tests (all seeds), per test and overall."""
         t0 = time.perf_counter()
         o = self.options
-        mech = get(self.calibration["mechanism"])
-        spec = self.calibrated_spec(mech, self.calibration["fitted"], self.calibration.get("kept_baseline", False))
+        spec = self.calibrated_spec(self.calibration)
         held = [t for t in self.tests if t.role == "held-out"]
         if not held:
             raise SpecError("no held-out tests: give fewer calibration tests")
@@ -457,8 +385,9 @@ def _run_study(measured, baseline, out, options: Options, ranker, log, simulate)
     r = study.rank(ranker)
     log(f"  ranking: {r.decision}")
     if r.winner is not None:
-        study.calibrate()
+        study.calibrate_path()
         g = study.held_out()
+        joint.hold_out_path(study)
         log(f"  held-out error {g['error_before']:.4f} -> {g['error_after']:.4f}, gain {100 * g['gain']:.0f} %")
     study.timings["total"] = time.perf_counter() - t_start
     res = diagnosis(study)
