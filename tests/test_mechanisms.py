@@ -84,6 +84,22 @@ def test_cohesion_needs_hertz_and_baseline_pairs_are_untouched():
     assert "hooke" in text and "damping velocity" in text and "mindlin" not in text and "dmt" not in text
 
 
+def test_apply_all_switches_in_any_order_without_clobbering():
+    """Cohesion's switch also switches Hertz on (at the context's p_ref): applied after
+    hertz_mindlin it must keep hertz_mindlin's p_ref, and either order gives the same material."""
+    ctx = M.Context(p_ref=150e3)
+    coh, hz, mu = ("cohesion", {"gamma": 0.5}), ("hertz_mindlin", {"p_ref": 40e3}), ("interparticle_friction", {"mu": 0.45})
+    a = M.apply_all(RunSpec(), [hz, coh, mu], ctx).material
+    b = M.apply_all(RunSpec(), [coh, mu, hz], ctx).material
+    assert a == b
+    assert (a.normal_model, a.hertz_p_ref, a.surface_energy, a.friction) == ("hertz", 40e3, 0.5, 0.45)
+    c = M.apply_all(RunSpec(), [coh], ctx).material          # cohesion alone: Hertz at the context's p_ref
+    assert (c.normal_model, c.hertz_p_ref) == ("hertz", 150e3)
+    assert M.apply_all(RunSpec(), [], ctx) == RunSpec()
+    e = M.apply_all(RunSpec(), [("contact_stiffness", {"Ec": 4e8}), mu], ctx).material
+    assert (e.Ec, e.friction, e.normal_model) == (4e8, 0.45, RunSpec().material.normal_model)
+
+
 def test_hertz_time_step_is_shorter():
     base = RunSpec(sample=Sample(n=150, mu_prep=0.2))
     hz = M.get("hertz_mindlin").apply(base, {"p_ref": 200e3})

@@ -93,6 +93,11 @@ def test_hidden_mechanism_is_named_calibrated_and_gains(cases, hidden):
     # the forward selection starts from the named cause, and reports every combination it tried
     sel = res["ranking"]["selection"]
     assert sel["selected"][0] == hidden and sel["steps"] and all(s["tried"] for s in sel["steps"])
+    # one mechanism hidden: exactly one selected, calibrated alone, the only combination on the path
+    assert sel["selected"] == [hidden] and cal["mechanisms"] == [hidden]
+    assert [m["name"] for m in res["mechanisms"]] == [hidden]
+    assert [c["mechanisms"] for c in res["combinations"] if c["on_forward_path"]] == [[hidden]]
+    assert res["combinations"][0]["held_out_error"][0] == pytest.approx(res["error_after"])
     assert res["ranking"]["chi2_shares"][0]["share"] >= res["ranking"]["chi2_shares"][-1]["share"]
 
 
