@@ -51,7 +51,7 @@ def register(sub) -> None:
     d.add_argument("--rate", type=float, default=default("rate"), help="shearing strain rate (1/s; default: the program's)")
     d.add_argument("--matching", choices=["relative_density", "void_ratio"], default=default("matching"))
     d.add_argument("--mechanisms", nargs="*", help=f"candidates (default: {' '.join(runnable())})")
-    d.add_argument("--maxiter", type=int, default=default("maxiter"), help="optimiser evaluations")
+    d.add_argument("--maxiter", type=int, default=default("maxiter"), help="optimiser evaluations (per fitted parameter for several)")
     d.add_argument("--p-ref", type=float, default=None, help="kPa, Hertz switch-on pressure (default: geometric mean p′0)")
     d.add_argument("--jobs", type=int, default=default("jobs"), help="simulations in parallel (local Dask worker processes)")
     add_scheduler_option(d)

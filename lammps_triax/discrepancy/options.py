@@ -39,7 +39,7 @@ class Options:
     mechanisms: Optional[list[str]] = None     # candidates (default: every runnable one)
     p_ref: Optional[float] = None              # Pa, Hertz switch-on pressure (default: geometric mean of the p′0)
     alpha: float = 0.05
-    maxiter: int = 10                          # optimiser evaluations
+    maxiter: int = 10                          # optimiser evaluations (Nelder-Mead: per fitted parameter)
     calibration: Calibration = "bounded"      # gp: the GP surrogate (gp_calibration.py); bounded: scipy's search
     calibration_budget: Optional[int] = None   # evaluations of the GP calibration (default 10 per parameter)
     jobs: int = 2
