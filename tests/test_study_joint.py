@@ -153,3 +153,27 @@ def test_not_separable_mechanisms_are_never_named_alone():
     assert cause_line(res) == "**Cause:** one of a or e (not separable by these features)"
     assert cause_line({"cause": "a", "mechanisms": [{"name": "a", "not_separable_from": []}]}) == "**Cause:** a"
     assert cause_line({"cause": None}) == "**Cause:** none named"
+
+
+def test_a_joint_calibration_worse_than_its_start_keeps_the_baseline(two, monkeypatch):
+    """Study.calibrate with a tuple fits the set jointly; never worse than the start applies to the
+    set: every evaluation worse than the baseline keeps the baseline for all its parameters."""
+    from lammps_triax.discrepancy.checks import validate_options
+    from lammps_triax.discrepancy.study import Study
+    _, folder, _, root = two
+    opts = options()
+    study = Study(validate_options(folder, BASE, root / "out-worse", opts), BASE, root / "out-worse", opts,
+                  log=lambda *a: None, simulate=fake_run_specs)
+    study.match_densities()
+    study.baseline()
+    honest = study.error
+
+    def worse(purpose, t, seeds=None):
+        e, se = honest(purpose, t, seeds)
+        return (honest("base", t, seeds)[0] + 0.1, se) if purpose.startswith("cal") else (e, se)
+    monkeypatch.setattr(study, "error", worse)
+    cal = study.calibrate(HIDDEN, {m: 0.0 for m in HIDDEN})
+    assert cal["mechanisms"] == list(HIDDEN) and cal["parameters"] == ["mu", "Ec"]
+    assert len(cal["evaluations"]) >= 3 and all(set(e["values"]) == {"mu", "Ec"} for e in cal["evaluations"])
+    assert cal["kept_baseline"] and cal["objective_after"] == cal["objective_before"]
+    assert study.calibrated_spec(cal) == BASE and cal["spec_material"] == dataclasses.asdict(BASE.material)
