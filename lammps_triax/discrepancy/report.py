@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from lammps_triax.discrepancy.joint import combinations, mechanisms_summary, not_separable, parameter_of
+from lammps_triax.discrepancy.joint import combinations, mechanisms_summary, parameter_of
 from lammps_triax.discrepancy.mechanisms import get
 from lammps_triax.discrepancy.noise import chi2_shares
 from lammps_triax.io import atomic_output, atomic_write_text
