@@ -233,7 +233,7 @@ def test_target_rd_run_reaches_its_rd(limits_both, cache, tmp_path):
     assert plain["status"] == "complete" and plain["spec"]["sample"]["mu_prep"] == 0.2
     assert "first_stage_from" not in plain   # (the cache has no compression with μ_prep 0.2)
     twin = json.loads((out / "twin" / "twin" / "run.json").read_text())
-    assert twin["copied_from"] == str(out / "plain" / "plain") and twin["spec"]["name"] == "twin"
+    assert twin["copied_from"] == "../plain/plain" and twin["spec"]["name"] == "twin"   # (no machine path)
     assert twin["stages"] == plain["stages"]
     assert (out / "twin" / "twin" / "history.csv").read_bytes() == (out / "plain" / "plain" / "history.csv").read_bytes()
     rec = json.loads((out / "rd" / "rd" / "run.json").read_text())

@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 
 from lammps_triax.runs.lock import RunFolderError
-from lammps_triax.model.record import SCHEMA_VERSION, UNSET, VERSION_KEY, RunRecord, RunRecordError, read_record
+from lammps_triax.model.record import (SCHEMA_VERSION, UNSET, VERSION_KEY, RunRecord, RunRecordError, read_record,
+                                       record_path, resolve_record_path)
 from lammps_triax.runs.folder import folder_status
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -125,7 +126,8 @@ def test_reuse_keys_keep_the_values_committed_runs_recorded():
     copies = [(p, RunRecord.read(p)) for p in COMMITTED if RunRecord.read(p).is_set("copied_from")]
     assert copies, "no copied run among the committed ones"
     for path, copy in copies:
-        src = path.parents[2] / Path(copy.copied_from).parent.name / Path(copy.copied_from).name
+        src = resolve_record_path(copy.copied_from, path.parent)   # (relative: the source is committed beside it)
+        assert not Path(copy.copied_from).is_absolute() and (src / "run.json").exists(), path
         assert same_run_key(RunRecord.from_directory(src).spec) == same_run_key(copy.spec), path
         assert same_run_key(copy.spec) != same_run_key(dict(copy.spec, sample={**copy.spec["sample"], "seed": -1}))
 
@@ -141,3 +143,25 @@ def test_one_lock_primitive_for_run_folders_and_the_cache(tmp_path):
         with pytest.raises(RunFolderError, match="in use by process"):
             RunLock(tmp_path).acquire()
     assert not RunLock(tmp_path).is_locked()
+
+
+def test_other_run_folders_are_recorded_relative_to_the_runs_folder(tmp_path):
+    """first_stage_from.folder and copied_from name no machine path: relative to the folder that
+    holds the run's folder, read back against it; an absolute one (older records) stays absolute."""
+    from conftest import small_spec
+    from lammps_triax.runs.reuse import copy_run
+    runs = tmp_path / "runs"
+    assert record_path(runs / "base-1", runs / "rough-2") == "base-1"
+    assert record_path(runs / "_preparation" / "runs" / "k" / "mu", runs / "g" / "r") == "../_preparation/runs/k/mu"
+    assert resolve_record_path("../_preparation/runs/k/mu", runs / "g" / "r") == runs / "g" / ".." / "_preparation" / "runs" / "k" / "mu"
+    assert resolve_record_path("/elsewhere/g/r", runs / "g" / "r") == Path("/elsewhere/g/r")
+    # copy_run, on a complete record of the same spec (no simulation needed)
+    spec = small_spec("plain", n=150)
+    src = runs / "plain" / "plain"
+    src.mkdir(parents=True)
+    RunRecord(name="plain", status="complete", spec=spec.to_dict(), stages=[]).write(src)
+    (src / "history.csv").write_text("step\n0\n")
+    rec = copy_run(src, spec.replace(name="twin"), runs / "twin" / "twin")
+    assert rec["copied_from"] == "../plain/plain"
+    assert resolve_record_path(rec["copied_from"], runs / "twin" / "twin").resolve() == src.resolve()
+    assert str(tmp_path) not in (runs / "twin" / "twin" / "run.json").read_text()

@@ -4,6 +4,7 @@ import dataclasses
 import json
 
 from conftest import fast_compress, small_spec
+from lammps_triax.model.record import resolve_record_path
 from lammps_triax.runs.runner import run_spec
 from lammps_triax.model.specs import Drained, Equilibrate, Output
 from lammps_triax.workflows.sweep import run_folder, run_specs
@@ -26,8 +27,10 @@ def test_run_with_the_same_first_stage_starts_after_it(tmp_path):
     res = run_specs([rough, stiff], out, jobs=1)
     assert [r.status for r in res] == ["complete", "complete"]
     rec = json.loads((res[0].folder / "run.json").read_text())
-    assert rec["first_stage_from"] == {"folder": str(b.folder), "used": True,
+    # the source named relative to the runs folder (no machine path), and read back to it
+    assert rec["first_stage_from"] == {"folder": b.folder.name, "used": True,
                                        "wall_s": json.loads((b.folder / "run.json").read_text())["stages"][0]["wall_s"]}
+    assert resolve_record_path(rec["first_stage_from"]["folder"], res[0].folder).resolve() == b.folder.resolve()
     assert "first_stage_from" not in json.loads((res[1].folder / "run.json").read_text())
     # independent: the same spec run alone, from its cloud
     alone = tmp_path / "alone"

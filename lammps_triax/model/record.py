@@ -16,11 +16,17 @@ of a newer version or with keys this version does not know is refused with one l
 
 The README's run.json table (section "Outputs") lists every field; tests/test_run_record.py
 checks the two against each other.
+
+Another run folder named in a record (``first_stage_from.folder``, ``copied_from``) is written
+relative to the folder that holds this run's folder (:func:`record_path`), so that a committed or
+moved set of runs names no machine path; :func:`resolve_record_path` reads it back (an absolute
+path, as records before this rule hold, stays absolute).
 """
 from __future__ import annotations
 
 import dataclasses
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional
@@ -94,7 +100,7 @@ class RunRecord:
     stages: list = _f("completed stages: index, label, kind, steps, end step, wall time, restart, end state, history.csv size and SHA-1")
     resumes: list = _f("one entry per resumed attempt: when, from which stage, ranks, previous status, reason and worker")
     stage1_sizes: dict = _f("sizes of history.csv, input.lmp and log.lammps at the end of stage 1 (what a run that starts from this one copies)")
-    first_stage_from: dict = _f("the run folder whose stage 1 this run started from (folder, used, wall_s or why not)")
+    first_stage_from: dict = _f("the run folder whose stage 1 this run started from (folder, relative to this run's parent folder; used; wall_s or why not)")
     versions: dict = _f("lammps_triax version, git hash and diff hash, Python packages, LAMMPS version and packages, host")
     worker: dict = _f("who ran the last attempt: host, process and, through the executor, the Dask worker and task key")
     failed_stage: Optional[int] = _f("the stage that failed (failed runs)")
@@ -102,7 +108,7 @@ class RunRecord:
     wall_s: float = _f("wall time of the last attempt (s)")
     finished: str = _f("when the last attempt ended (ISO time)")
     summary: dict = _f("headline numbers: state after compression, peak and end of each shear stage, cyclic summary")
-    copied_from: str = _f("the run folder this complete run was copied from (a run of the same spec under another name)")
+    copied_from: str = _f("the run folder this complete run was copied from (a run of the same spec under another name; relative to this run's parent folder)")
     source: str = _f("`deck`: collected from an exported deck (`lammps-triax collect`)")
     code: str = _f("the engine that ran it, where the folder is a cross-check's (`lammps`)")
     key: dict = _f("cross-check shear runs: the shear spec and restart the run is of")
@@ -198,3 +204,21 @@ def read_record(folder) -> Optional[RunRecord]:
         return RunRecord.from_directory(folder)
     except FileNotFoundError:
         return None
+
+
+def record_path(other, folder) -> str:
+    """How the record of the run folder ``folder`` names the run folder ``other``: relative to
+    ``folder``'s parent (the runs folder that holds it), e.g. ``"base-1a2b"`` beside it or
+    ``"../_preparation/runs/KEY/NAME"``; both resolved first, so that ``..`` means what the file
+    system makes of it.  Absolute only where no relative path exists (another drive)."""
+    try:
+        return os.path.relpath(Path(other).resolve(), Path(folder).resolve().parent)
+    except ValueError:
+        return str(Path(other).resolve())
+
+
+def resolve_record_path(value, folder) -> Path:
+    """The run folder that the record of ``folder`` names ``value`` (:func:`record_path`): an
+    absolute path (records written before the rule) as it is, a relative one against ``folder``'s parent."""
+    p = Path(value)
+    return p if p.is_absolute() else Path(folder).parent / p

@@ -23,7 +23,7 @@ from lammps_triax.lammps.plan import RunPlan, build_plan, cloud_data_text
 from lammps_triax.model.specs import RunSpec
 from lammps_triax.runs.folder import APPENDED, appended_sizes, drop_replaced, set_aside, start_point
 from lammps_triax.runs.lock import RunFolderError, RunLock
-from lammps_triax.model.record import RunRecord, read_record
+from lammps_triax.model.record import RunRecord, read_record, record_path
 
 
 def same_run_key(spec) -> str:
@@ -120,7 +120,7 @@ def start_from_source(folder: Path, plan: RunPlan, source: Path) -> dict:
 def copy_run(source, spec: RunSpec, folder, force: bool = False, resume: bool = False) -> dict:
     """Give ``folder`` the complete run in ``source`` of a spec that computes the same (same
     :func:`same_run_key`) instead of running it again; its run.json names this spec and says
-    ``copied_from``.  The folder rules are :func:`~lammps_triax.runs.runner.run_spec`'s (a
+    ``copied_from`` (``source`` relative to ``folder``'s parent, :func:`~lammps_triax.model.record.record_path`).  The folder rules are :func:`~lammps_triax.runs.runner.run_spec`'s (a
     complete run is kept with ``resume``, overwritten only with ``force``).  Returns the record
     (as a dict)."""
     source, folder = Path(source), Path(folder)
@@ -136,7 +136,7 @@ def copy_run(source, spec: RunSpec, folder, force: bool = False, resume: bool = 
         for p in source.iterdir():
             if p.is_file() and p.name not in (".lock", "run.json"):
                 shutil.copyfile(p, folder / p.name)
-        out = rec.replace(name=spec.name, spec=spec.to_dict(), copied_from=str(source))
+        out = rec.replace(name=spec.name, spec=spec.to_dict(), copied_from=record_path(source, folder))
         out.write(folder)
         drop_replaced(folder)
     return out.to_dict()

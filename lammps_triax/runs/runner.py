@@ -46,7 +46,7 @@ from lammps_triax.runs.folder import appended_sizes, drop_replaced, history_dige
 from lammps_triax.runs.lock import RunLock
 from lammps_triax.runs.progress import ProgressBar
 from lammps_triax.runs.provenance import versions, worker_record
-from lammps_triax.model.record import RunRecord, read_record
+from lammps_triax.model.record import RunRecord, read_record, record_path
 from lammps_triax.runs.reuse import first_stage_key, first_stage_source, start_from_source
 from lammps_triax.runs.summary import friction_after, plan_record, summarise
 
@@ -70,7 +70,8 @@ def run_spec(spec: RunSpec, folder, force: bool = False, resume: bool = False, p
     ``plan`` overrides the plan built from ``spec`` (tests use it to bypass validation).
     ``first_stage_from``: a run folder (the density calibration's compression) whose first stage
     is this run's (:func:`first_stage_source`): a new run starts after it from its restart
-    instead of computing it again; run.json's ``first_stage_from`` says so.  Otherwise ignored.
+    instead of computing it again; run.json's ``first_stage_from`` says so (its ``folder``
+    relative to ``folder``'s parent, :func:`~lammps_triax.model.record.record_path`).  Otherwise ignored.
 
     Under MPI every rank calls this; rank 0 locks the folder and writes the records.
     """
@@ -108,11 +109,12 @@ def run_spec(spec: RunSpec, folder, force: bool = False, resume: bool = False, p
             if rank == 0:
                 write_cloud_data(folder / "cloud.data", plan)
                 record.stage1_sizes = start_from_source(folder, plan, Path(first_stage_from))
-            record.first_stage_from = {"folder": str(first_stage_from), "used": True, "wall_s": source.get("wall_s")}
+            record.first_stage_from = {"folder": record_path(first_stage_from, folder), "used": True,
+                                       "wall_s": source.get("wall_s")}
             start_stage, done_stages = 2, [source]
             record.stages = list(done_stages)
         elif first_stage_from is not None:
-            record.first_stage_from = {"folder": str(first_stage_from), "used": False, "why": why_not}
+            record.first_stage_from = {"folder": record_path(first_stage_from, folder), "used": False, "why": why_not}
         record.unset("summary", "failed_stage", "failed_step", "finished")  # of the interrupted attempt
         write = (lambda: record.write(folder)) if rank == 0 else (lambda: None)
         t0 = time.perf_counter()
@@ -124,7 +126,8 @@ def run_spec(spec: RunSpec, folder, force: bool = False, resume: bool = False, p
             if start_stage == 1:
                 session.setup()
             else:
-                what = f"stage 1 from {first_stage_from}" if source is not None else "resumed"
+                # (input.lmp names the source as run.json does: no machine path)
+                what = f"stage 1 from {record_path(first_stage_from, folder)}" if source is not None else "resumed"
                 continue_from_restart(session, done_stages[-1]["restart"], start_stage - 1,
                                       note=f"{what}: stage {start_stage} ({now})")
             # first write only now: read_data/read_restart are collective, so under MPI every rank
