@@ -71,3 +71,35 @@ def test_two_studies_sharing_a_runs_folder_wait_for_each_other(tmp_path):
     theirs = other.communicate(timeout=300)[0].strip().splitlines()[-1]
     assert {mine.status, theirs} == {"complete", "reused"}, (mine.status, mine.error, theirs)
     assert mine.ok and mine.history is not None and len(mine.history) > 3
+
+
+def test_a_folder_busy_past_the_bound_fails_that_run_only(tmp_path, monkeypatch):
+    """A process that hangs holding a run folder's lock does not hold the sweep up for ever: past
+    the bound the run fails, its reason naming the folder and the wait; the other runs go on."""
+    import time
+    from lammps_triax.runs.lock import RunLock
+    from lammps_triax.workflows import sweep
+    monkeypatch.setenv("LAMMPS_TRIAX_BUSY_WAIT_S", "0.6")
+    monkeypatch.setattr(sweep, "BUSY_POLL_S", 0.1)
+    out = tmp_path / "runs"
+    hung, other = _spec("hung"), _spec("other", friction=0.5)
+    held = RunLock(run_folder(hung, out))   # the hung holder (flock: another open file, so held against us too)
+    held.acquire()
+    try:
+        t0 = time.monotonic()
+        res = run_specs([hung, other], out, jobs=1)
+        took = time.monotonic() - t0
+    finally:
+        held.release()
+    assert res[0].status == "failed" and not res[0].ok
+    assert str(res[0].folder) in res[0].error and "busy" in res[0].error and "0.6 s" in res[0].error, res[0].error
+    assert res[1].status == "complete"
+    assert took < 120
+
+
+def test_a_bad_busy_wait_is_one_clear_error(tmp_path, monkeypatch):
+    import pytest
+    from lammps_triax.workflows import sweep
+    monkeypatch.setenv("LAMMPS_TRIAX_BUSY_WAIT_S", "soon")
+    with pytest.raises(ValueError, match="LAMMPS_TRIAX_BUSY_WAIT_S='soon' is not a time in seconds"):
+        run_specs([_spec("x")], tmp_path / "runs", jobs=1)

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
+import os
 import time
 import traceback
 import warnings
@@ -98,15 +100,41 @@ def _sources(todo: dict, out: Path) -> dict:
 
 #: how often a run waits for another process's run of the same spec in the same folder (s)
 BUSY_POLL_S = 1.0
+#: how long a run waits for that process at most (s; environment: LAMMPS_TRIAX_BUSY_WAIT_S):
+#: far longer than a run of this package takes, yet a process that hangs holding the lock fails
+#: this run (a SweepResult) instead of holding up the study for ever.  (The executor's
+#: isolation.LOCK_WAIT_S, 300 s, is for an orphaned attempt that is already stopping.)
+BUSY_WAIT_S = 6 * 3600.0
+ENV_BUSY_WAIT = "LAMMPS_TRIAX_BUSY_WAIT_S"
 
 
-def _run_one(spec: RunSpec, folder: Path, source: Optional[Path] = None, resume: bool = True) -> tuple[str, float, str]:
+def busy_wait_s() -> float:
+    """The bound on the wait for a busy run folder: :data:`BUSY_WAIT_S` or $LAMMPS_TRIAX_BUSY_WAIT_S."""
+    env = os.environ.get(ENV_BUSY_WAIT)
+    if not env:
+        return BUSY_WAIT_S
+    try:
+        v = float(env)
+    except ValueError:
+        v = float("nan")
+    if not v >= 0 or math.isinf(v):
+        raise ValueError(f"{ENV_BUSY_WAIT}={env!r} is not a time in seconds (a number >= 0)")
+    return v
+
+
+def _run_one(spec: RunSpec, folder: Path, source: Optional[Path] = None, resume: bool = True,
+             busy_wait: Optional[float] = None) -> tuple[str, float, str]:
     """Run ``spec`` in ``folder``; with ``resume`` an unfinished run of the same spec there (a
     study stopped by Ctrl-C, a worker that died) is continued from its last completed stage,
-    anything else in the folder starts again."""
+    anything else in the folder starts again.  A folder that another process holds (another study
+    computing the same run) is waited for, at most ``busy_wait`` s in all (None:
+    :func:`busy_wait_s`), then reused or continued;
+    after that bound the run fails, its reason naming the folder and the wait."""
     from lammps_triax.runs.lock import RunFolderBusy, RunLock
     from lammps_triax.runs.runner import run_spec
     t0 = time.perf_counter()
+    limit = busy_wait_s() if busy_wait is None else busy_wait
+    t_busy = None   # when the folder was first found busy: the bound is on the whole wait
     try:
         while True:
             rec = _record_of(spec, folder) if resume else None
@@ -121,8 +149,15 @@ def _run_one(spec: RunSpec, folder: Path, source: Optional[Path] = None, resume:
                 # (the kernel frees the lock if that process dies), then reuse or continue it
                 if not resume:
                     raise
-                while RunLock(folder).is_locked():
-                    time.sleep(BUSY_POLL_S)
+                t_busy = time.monotonic() if t_busy is None else t_busy
+                lock = RunLock(folder)
+                while lock.is_locked():
+                    waited = time.monotonic() - t_busy
+                    if waited >= limit:
+                        return ("failed", time.perf_counter() - t0,
+                                f"{folder} stayed busy ({lock.holder() or 'another process'}) for {waited:.1f} s, "
+                                f"the limit ({ENV_BUSY_WAIT}={limit:g} s): not run")
+                    time.sleep(min(BUSY_POLL_S, max(limit - waited, 0.0)))
                 if _complete(spec, folder):
                     return "reused", time.perf_counter() - t0, ""
     except Exception as exc:  # noqa: BLE001 - a sweep reports and goes on
@@ -138,9 +173,11 @@ def run_specs(specs: Sequence[RunSpec], out, jobs: int = 2, reuse: bool = True,
     Complete runs of the same spec found in ``out`` are reused and unfinished ones continued
     unless ``reuse`` is False, and a run whose first stage a complete run in ``out`` has
     computed starts after it (:func:`_sources`).  Two specs with the same name and content share
-    one folder and run once.
+    one folder and run once.  A run that another process is computing in its folder is waited
+    for, at most :func:`busy_wait_s`; past that it fails (its result says which folder, how long).
     """
     from lammps_triax.workflows.executor import Job, using
+    busy_wait = busy_wait_s()   # (read here: a bad $LAMMPS_TRIAX_BUSY_WAIT_S is one error, not one per run)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     folders = [run_folder(s, out) for s in specs]
@@ -154,8 +191,9 @@ def run_specs(specs: Sequence[RunSpec], out, jobs: int = 2, reuse: bool = True,
         else:
             todo[folder] = spec
     sources = _sources(todo, out) if todo and reuse else {}
-    jobs_ = [Job(_run_one, (spec, folder, sources.get(folder), reuse), label=folder.name, folder=folder,
-                 retry_kwargs={"resume": True}) for folder, spec in todo.items()]
+    # resume as a keyword: a retried attempt's retry_kwargs set it again
+    jobs_ = [Job(_run_one, (spec, folder, sources.get(folder)), {"resume": reuse, "busy_wait": busy_wait},
+                 label=folder.name, folder=folder, retry_kwargs={"resume": True}) for folder, spec in todo.items()]
     with using(jobs if len(todo) > 1 else 1, scheduler) as ex:
         for job, o in zip(jobs_, ex.run(jobs_)):
             status, wall, err = o.value if o.ok else ("failed", 0.0, o.error)
