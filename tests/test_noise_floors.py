@@ -64,3 +64,24 @@ def test_lab_resolution_floors_stresses_absolutely_and_relatively():
     runs = table({"U1": {"q_at_1pct_kPa": [100.0] * 3}, "U2": {"q_at_1pct_kPa": [100.0] * 3}})
     noise = noise_table(planned(["U1", "U2"]), runs, seeds=(1, 2, 3))
     assert sigma_d(noise, "U1", "q_at_1pct_kPa", 3, 1.0, 0.0, 1e-4, 1.0) >= 1.0
+
+
+def test_a_row_from_a_features_own_seeds_is_held_to_the_same_floor():
+    """The discrepancy table's row of a feature the pooled noise table lacks (σ from its own
+    seeds): a zero-scatter liquefied p′ is held to the physical floor as in the pooled table, so
+    its z is not the medium study's 230."""
+    from lammps_triax.discrepancy.discrepancies import discrepancies
+    from lammps_triax.discrepancy.noise import seed_sigma
+    lab_pmin = 40.0
+    runs = table({i: {"p_min_kPa": [0.008] * 4, "q_at_1pct_kPa": [100.0, 103.0, 98.0, 101.0]} for i in ("U1", "U2")})
+    noise = noise_table(planned(["U2"]), runs, seeds=(1, 2, 3, 4))   # (pooled over U2 only: U1 not in it)
+    lab = {"U1": {"p_min_kPa": lab_pmin, "q_at_1pct_kPa": 100.0}}
+    df = discrepancies(planned(["U1"]), runs, lab, noise, seeds=(1, 2, 3, 4))
+    row = df[(df["test"] == "U1") & (df["feature"] == "p_min_kPa")].iloc[0]
+    floor = 0.05 * P0 / math.sqrt(12)
+    assert row["seed_sd"] == pytest.approx(floor) and row["z"] == pytest.approx((lab_pmin - 0.008) / floor)
+    assert row["z"] < 25
+    # one formula: the pooled table's floor for the same values (U2) is the same number
+    assert noise.loc[("U2", "p_min_kPa"), "sigma"] == pytest.approx(floor)
+    assert seed_sigma("p_min_kPa", [0.008] * 4, P0, 0.10) == pytest.approx(0.10 * P0 / math.sqrt(12))
+    assert math.isnan(seed_sigma("p_min_kPa", [0.008], P0))   # one seed: no scatter known

@@ -9,16 +9,18 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import pandas as pd
 
-from lammps_triax.discrepancy.curves import NOT_COMPARED, REL_FLOOR, is_relative, noise_floor, rank_feature_names
+from lammps_triax.discrepancy.curves import NOT_COMPARED, rank_feature_names
 from lammps_triax.discrepancy.design import PlannedTest, density_groups, pressure_groups
 from lammps_triax.discrepancy.features import friction_density_trend, stiffness_exponent
+from lammps_triax.discrepancy.noise import seed_sigma
 from lammps_triax.discrepancy.runtable import RunTable
 
 
 def discrepancies(tests: Sequence[PlannedTest], runs: RunTable, lab_feat: dict, noise: pd.DataFrame,
-                  seeds: Sequence[int]) -> pd.DataFrame:
+                  seeds: Sequence[int], liquefied_fraction: float = 0.05) -> pd.DataFrame:
     """Every feature of every test: measured, simulated (seed mean of the ``base`` runs), seed
-    scatter, z = Δ/σ; plus the trends; sorted by |z|."""
+    scatter (``noise``'s σ, else that of the feature's own seeds, :func:`~.noise.seed_sigma`:
+    the same floors), z = Δ/σ; plus the trends; sorted by |z|."""
     rows = []
     for t in tests:
         ok = runs.seeds("base", t.id, seeds)
@@ -31,7 +33,7 @@ def discrepancies(tests: Sequence[PlannedTest], runs: RunTable, lab_feat: dict, 
             if (t.id, name) in noise.index:
                 sig = float(noise.loc[(t.id, name), "sigma"])
             else:
-                sig = max(float(np.std(sim, ddof=1)), REL_FLOOR * abs(sim.mean()) if is_relative(name) else noise_floor(name))
+                sig = seed_sigma(name, sim, t.p0_kPa, liquefied_fraction)
             rows.append({"test": t.id, "kind": t.kind, "feature": name, "measured": meas,
                          "simulated": float(sim.mean()), "seed_sd": sig,
                          "z": (meas - float(sim.mean())) / sig if sig > 0 else float("nan"),

@@ -41,6 +41,25 @@ def bound_floor(name: str, mean: float, p0_kPa: float, liquefied_fraction: float
     return 0.0
 
 
+def seed_floor(name: str, mean: float, scale: float, p0_kPa: float, liquefied_fraction: float) -> float:
+    """The least seed scatter σ a feature is given: the larger of the resolution floor
+    (``REL_FLOOR`` · scale for stresses and moduli, :func:`~.curves.noise_floor` for the rest)
+    and :func:`bound_floor`.  The one formula for the pooled table and for a feature's own seeds."""
+    floor = REL_FLOOR * scale if is_relative(name) else noise_floor(name)
+    return max(floor, bound_floor(name, mean, p0_kPa, liquefied_fraction))
+
+
+def seed_sigma(name: str, values, p0_kPa: float, liquefied_fraction: float = 0.05) -> float:
+    """σ of a feature from its own seed values (where :func:`noise_table` has none): their standard
+    deviation held to :func:`seed_floor`; NaN for fewer than two values (no scatter known)."""
+    v = np.asarray(values, float)
+    if len(v) < 2:
+        return float("nan")
+    mean = float(v.mean())
+    return max(float(np.std(v, ddof=1)), seed_floor(name, mean, feature_scale(name, mean, p0_kPa), p0_kPa,
+                                                   liquefied_fraction))
+
+
 def noise_table(tests: Sequence[PlannedTest], runs: RunTable, seeds: Sequence[int], min_dof: int = 4,
                 liquefied_fraction: float = 0.05) -> pd.DataFrame:
     """Seed scatter σ of every feature of every test (from the ``base`` runs of ``seeds``).
@@ -87,8 +106,7 @@ def noise_table(tests: Sequence[PlannedTest], runs: RunTable, seeds: Sequence[in
                     c2, dof = whole
                 for i in gids:
                     scale, mean = stats_[i][0], stats_[i][1]
-                    floor = REL_FLOOR * scale if is_relative(name) else noise_floor(name)
-                    floor = max(floor, bound_floor(name, mean, p0[i], liquefied_fraction))
+                    floor = seed_floor(name, mean, scale, p0[i], liquefied_fraction)
                     rows.append({"test": i, "feature": name, "mean": mean, "scale": scale,
                                  "sigma": max(math.sqrt(c2) * scale, floor), "dof": dof})
     return pd.DataFrame(rows).set_index(["test", "feature"])

@@ -163,7 +163,8 @@ class Study:
 
     def discrepancies(self) -> pd.DataFrame:
         """Every feature and trend: measured, simulated (seed mean), seed scatter, z (:mod:`.discrepancies`)."""
-        return D.discrepancies(self.tests, self.table, self.lab_feat, self.noise, self.options.seeds)
+        return D.discrepancies(self.tests, self.table, self.lab_feat, self.noise, self.options.seeds,
+                               liquefied_fraction=self.options.liquefied_fraction)
 
     # ----------------------------------------------------------------- 1. match densities
     def match_densities(self) -> None:
