@@ -117,7 +117,9 @@ class Cases:
         opts = dataclasses.replace(options(figures=hidden == CI[0]), runs_dir=str(runs))
         study = run_study(folder, BASE, self.root / "out" / key, opts, log=lambda *a: None)
         res = study.res
-        print(f"\nhidden {key} = {value}: {res['ranking']['decision']}; gain {res['gain']}; "
+        g = res["gain"]
+        gain = "–" if g is None else f"{g['mean']:.3f} [{g['lower95']:.3f}, {g['upper95']:.3f}] (unweighted {g['unweighted']:.3f})"
+        print(f"\nhidden {key} = {value}: {res['ranking']['decision']}; gain {gain}; "
               f"{time.perf_counter() - t0:.0f} s")
         self.done[hidden] = (value, study)
         return self.done[hidden]

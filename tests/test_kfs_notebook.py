@@ -34,6 +34,11 @@ def test_kfs_discrepancy_notebook_reduced(tmp_path):
     assert "n_E50" in trends                          # TMD8 (200 kPa) and TMD10 (400 kPa): a stiffness exponent
     assert summary["decision"]
     if summary["cause"] is not None:                  # a named cause comes with its calibration and gain
-        assert np.isfinite(summary["gain"]) and set(summary["held_out"]) == {"TMD10", "TMU6"}
+        g = summary["gain"]                           # the weighted gain with its interval (an older run: a float)
+        mean = g["mean"] if isinstance(g, dict) else g
+        assert np.isfinite(mean) and set(summary["held_out"]) == {"TMD10", "TMU6"}
+        if isinstance(g, dict):
+            assert g["lower95"] <= mean <= g["upper95"] and np.isfinite(g["unweighted"])
+            assert sum(v["weight"] for v in summary["held_out"].values()) == pytest.approx(1)
         assert (out / "figures" / "gain.png").exists()
     assert (out / "report.md").exists() and (out / "figures" / "overlay_TMU6.png").exists()

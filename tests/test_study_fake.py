@@ -71,7 +71,7 @@ def cases(tmp_path_factory):
 
 
 def verdict(res: dict, hidden) -> list[str]:
-    return check_verdict(res, hidden, MIN_GAIN)
+    return check_verdict(res, hidden, MIN_GAIN, require_lower95=True)
 
 
 @pytest.mark.parametrize("hidden", sorted(DRAWS))
@@ -105,6 +105,36 @@ def test_no_effect_control(cases):
     assert "selection" not in res["ranking"]        # nothing named, nothing to add to
 
 
+def test_gain_is_weighted_with_an_interval(cases):
+    """diagnosis.json's gain (lammps_triax/discrepancy/gain.py): the weighted mean with its bootstrap
+    se and 95 % interval above 0 for the hidden friction, the unweighted ratio beside it, a weight
+    per held-out test; report.md shows the interval; the same runs give the same interval."""
+    import json
+
+    from lammps_triax.discrepancy.gain import held_out_gain, HeldOutTest
+    _, study = cases("interparticle_friction")
+    res = json.loads((study.out / "diagnosis.json").read_text())
+    g = res["gain"]
+    assert set(g) >= {"mean", "se", "lower95", "upper95", "weighting", "unweighted", "n_bootstrap"}
+    assert 0 < g["lower95"] <= g["mean"] <= g["upper95"] <= 1 and g["se"] > 0 and g["n_bootstrap"] == 2000
+    per = res["held_out"]["per_test"]
+    assert sum(v["weight"] for v in per.values()) == pytest.approx(1) and all(v["paired"] for v in per.values())
+    assert g["mean"] == pytest.approx(sum(v["weight"] * v["gain"] for v in per.values()), rel=1e-9)
+    assert g["unweighted"] == pytest.approx(1 - res["error_after"] / res["error_before"], rel=1e-9)
+    for tid, v in per.items():          # the per-test errors are the study's model_error
+        t = study.by_id(tid)
+        assert (v["error_before"], v["error_after"]) == pytest.approx((study.error("base", t)[0],
+                                                                        study.error("after", t)[0]), rel=1e-12)
+    again = held_out_gain([HeldOutTest(t, study.seed_mean_error("base", study.by_id(t)),
+                                       study.seed_mean_error("after", study.by_id(t))) for t in per])
+    assert (again.mean, again.lower95, again.upper95) == (g["mean"], g["lower95"], g["upper95"])
+    md = (study.out / "report.md").read_text()
+    assert f"{100 * g['lower95']:.0f} % … {100 * g['upper95']:.0f} %" in md and "all, unweighted" in md
+    assert "| weight |" in md
+    h = g["heterogeneity"]
+    assert h["df"] == len(per) - 1 and (h["p"] < 0.05) == ("per-test gains disagree" in md)
+
+
 def test_outputs_are_written(cases):
     _, study = cases("interparticle_friction")
     out = study.out
@@ -119,7 +149,7 @@ def test_constant_answer_is_rejected(cases):
     every case but (at most) the one whose answer it is, and always for the control."""
     computed = {h: cases(h) for h in (None, *sorted(DRAWS))}
     for const in ("interparticle_friction", "contact_stiffness", "hertz_mindlin"):
-        passed = constant_answer_passes(computed, const, MIN_GAIN)
+        passed = constant_answer_passes(computed, const, MIN_GAIN, require_lower95=True)
         assert None not in passed and len(passed) <= 1, (const, passed)
 
 
@@ -182,7 +212,7 @@ def test_a_calibration_worse_than_its_start_keeps_the_baseline(tmp_path, monkeyp
     assert all(e["objective"] > cal["objective_before"] for e in cal["evaluations"])
     monkeypatch.setattr(study, "error", honest)
     g = study.held_out()
-    assert g["gain"] == 0.0 and all(v["error_after"] == v["error_before"] for v in g["per_test"].values())
+    assert g["gain"]["mean"] == 0.0 and g["gain"]["lower95"] == g["gain"]["upper95"] == 0.0 and all(v["error_after"] == v["error_before"] for v in g["per_test"].values())
 
 
 def test_gp_calibration_in_the_study_finds_the_hidden_friction(tmp_path):
@@ -201,4 +231,4 @@ def test_gp_calibration_in_the_study_finds_the_hidden_friction(tmp_path):
     assert cal["objective_after"] <= cal["objective_before"]
     lo, hi = cal["surrogate"]["interval"]["mu"]
     assert lo <= cal["fitted"]["mu"] <= hi and not cal["surrogate"]["on_bound"]["mu"]
-    assert study.res["gain"] > 0
+    assert study.res["gain"]["mean"] > 0

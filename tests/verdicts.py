@@ -2,9 +2,10 @@
 LAMMPS hidden-effect tests and the fake-simulator study tests."""
 
 
-def verdict(res: dict, hidden, min_gain: float) -> list[str]:
+def verdict(res: dict, hidden, min_gain: float, require_lower95: bool = False) -> list[str]:
     """What is wrong with a diagnosis, given the answer key ``hidden`` (None: nothing hidden);
-    empty: it passes."""
+    empty: it passes.  The gain: its weighted mean (diagnosis.json ``gain.mean``) at least
+    ``min_gain``; with ``require_lower95`` also its 95 % lower bound above 0."""
     rk = res["ranking"]
     if hidden is None:
         problems = []
@@ -20,12 +21,15 @@ def verdict(res: dict, hidden, min_gain: float) -> list[str]:
         problems.append(f"no proper runner-up ({rk['runner_up']})")
     if not 0.0 < rk["scores"][hidden] <= 1.0:
         problems.append(f"score {rk['scores'][hidden]} outside (0, 1]")
-    if res["gain"] is None or res["gain"] < min_gain:
-        problems.append(f"held-out gain {res['gain']} below {min_gain}")
+    g = res["gain"]
+    if g is None or not g["mean"] >= min_gain:
+        problems.append(f"held-out gain {None if g is None else g['mean']} below {min_gain}")
+    if require_lower95 and g is not None and not g["lower95"] > 0:
+        problems.append(f"held-out gain's 95 % lower bound {g['lower95']} not above 0")
     return problems
 
 
-def constant_answer_passes(computed: dict, const: str, min_gain: float) -> set:
+def constant_answer_passes(computed: dict, const: str, min_gain: float, require_lower95: bool = False) -> set:
     """Mutation check: the cases (hidden -> (value, study)) whose verdict a ranking that always
     names ``const`` would pass (each study re-ranked with it, then restored)."""
     import dataclasses
@@ -45,6 +49,6 @@ def constant_answer_passes(computed: dict, const: str, min_gain: float) -> set:
             study.ranking, study.selection = honest
         mutated = dict(study.res, cause=r.winner, ranking=dict(study.res["ranking"], winner=r.winner,
                                                                 runner_up=r.runner_up, decision=r.decision))
-        if not verdict(mutated, hidden, min_gain):
+        if not verdict(mutated, hidden, min_gain, require_lower95):
             passed.add(hidden)
     return passed

@@ -25,7 +25,9 @@ def _diagnose(args) -> int:
                    calibration=args.calibration, calibration_budget=args.calibration_budget,
                    runs_dir=str(args.runs_dir) if args.runs_dir else None, figures=not args.no_figures)
     res = diagnose(args.measured_dir, args.baseline, args.out, opts)
-    gain = f"{100 * res['gain']:.0f} %" if res["gain"] is not None else "–"
+    g = res["gain"]
+    gain = (f"{100 * g['mean']:.0f} % (95 % {100 * g['lower95']:.0f} … {100 * g['upper95']:.0f} %)"
+            if g is not None else "–")
     print(f"cause: {res['cause']}; held-out gain: {gain}; see {args.out / 'report.md'}")
     return 0
 

@@ -183,16 +183,32 @@ def _fmt(v, nd=3) -> str:
     return str(v)
 
 
+def _disagree(gain: dict, alpha: float = 0.05) -> bool:
+    """The per-test gains disagree beyond their σ (the gain's heterogeneity p below ``alpha``)."""
+    p = (gain.get("heterogeneity") or {}).get("p")
+    return p is not None and p < alpha
+
+
+def _pct(v) -> str:
+    """A fraction as a whole percentage ("–" for None or non-finite)."""
+    if v is None or not np.isfinite(v):
+        return "–"
+    return f"{100 * v:.0f} %"
+
+
 def write_report(study, res: dict, path: Path, figs: Sequence[Path]) -> None:
     """report.md of a study (written atomically)."""
     L = ["# Diagnosis: measured vs simulated", ""]
     r = res["ranking"]
     L += [f"**Cause:** {res['cause'] or 'none named'} — {r['decision'] if r else ''}", ""]
     if res["gain"] is not None:
-        g = res["held_out"]
-        L += [f"**Held-out gain:** {100 * g['gain']:.0f} % ± {100 * g['gain_se']:.0f} % "
+        g, gg = res["held_out"], res["gain"]
+        L += [f"**Held-out gain:** {_pct(gg['mean'])} (95 % interval {_pct(gg['lower95'])} … {_pct(gg['upper95'])}, "
+              f"bootstrap se {_pct(gg['se'])}; each test weighted by the inverse variance of its own gain); "
+              f"unweighted 1 − mean after / mean before: {_pct(gg['unweighted'])} "
               f"(curve error {g['error_before']:.4f} ± {g['error_before_se']:.4f} → "
-              f"{g['error_after']:.4f} ± {g['error_after_se']:.4f})", ""]
+              f"{g['error_after']:.4f} ± {g['error_after_se']:.4f})"
+              + ("; the per-test gains disagree (see *Gain on held-out tests*)" if _disagree(gg) else ""), ""]
     L += ["## Tests and matching", "",
           f"Matching: {res['matching']['method']}; reference pressure for switching on Hertz: "
           f"{res['reference_pressure_kPa']:.0f} kPa.", "",
@@ -241,12 +257,30 @@ def write_report(study, res: dict, path: Path, figs: Sequence[Path]) -> None:
         L += ["| # | parameters | error |", "|---|---|---|"]
         for e in cal["evaluations"]:
             L.append(f"| {e['index']} | {', '.join(f'{k} = {v:.4g}' for k, v in e['values'].items())} | {e['objective']:.4f} |")
-        g = res["held_out"]
-        L += ["", "## Gain on held-out tests", "", "| test | error before | error after | gain |", "|---|---|---|---|"]
+        g, gg = res["held_out"], res["gain"]
+        L += ["", "## Gain on held-out tests", "",
+              f"Gain = {gg['weighting']}; 95 % interval: bootstrap over the seeds ({gg['n_bootstrap']} replicates, "
+              f"paired where the same seeds ran before and after). Unweighted: 1 − mean after / mean before.", "",
+              "| test | error before | error after | gain | ± (σ of the gain) | weight |", "|---|---|---|---|---|---|"]
         for tid, v in g["per_test"].items():
             L.append(f"| {tid} | {_fmt(v['error_before'])} ± {_fmt(v['error_before_se'], 2)} | "
-                     f"{_fmt(v['error_after'])} ± {_fmt(v['error_after_se'], 2)} | {100 * v['gain']:.0f} % |")
-        L.append(f"| **all** | {g['error_before']:.4f} | {g['error_after']:.4f} | **{100 * g['gain']:.0f} %** |")
+                     f"{_fmt(v['error_after'])} ± {_fmt(v['error_after_se'], 2)} | {_pct(v['gain'])} | "
+                     f"{_pct(v.get('gain_sd'))} | {_fmt(v.get('weight'), 2)} |")
+        L.append(f"| **all, weighted** | | | **{_pct(gg['mean'])}** | 95 % {_pct(gg['lower95'])} … "
+                 f"{_pct(gg['upper95'])} | 1 |")
+        L.append(f"| all, unweighted | {g['error_before']:.4f} | {g['error_after']:.4f} | {_pct(gg['unweighted'])} | "
+                 f"{_pct(gg.get('unweighted_se'))} | |")
+        if gg.get("excluded"):
+            L.append(f"\nLeft out of the gain (no completed runs on a side): {', '.join(gg['excluded'])}.")
+        worse = [tid for tid, v in g["per_test"].items() if v["gain"] is not None and v["gain"] < 0]
+        if _disagree(gg):
+            h = gg["heterogeneity"]
+            L.append(f"\nThe per-test gains disagree beyond their uncertainties (Cochran's Q = {h['Q']:.1f} for "
+                     f"{h['df']} degrees of freedom, p = {h['p']:.2g}, I² = {100 * h['I2']:.0f} %): the weighted gain "
+                     "is that of the well-determined tests, not of every test"
+                     + (f"; worse after calibration: {', '.join(worse)}." if worse else "."))
+        elif worse:
+            L.append(f"\nWorse after calibration: {', '.join(worse)}.")
     if res.get("dropped"):
         L += ["", "## Left out", ""] + [f"- {f}" for f in res["dropped"]]
     if res["failures"]:

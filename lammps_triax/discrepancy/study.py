@@ -29,7 +29,9 @@ original ``.dat`` files) and a baseline program, :func:`run_study` runs the step
    the calibration tests with scipy (bounded Brent for one parameter, Nelder–Mead for more) on
    the mean curve error, starting from the ranking's linear estimate; every evaluation is kept.
 6. **Held-out gain** (:meth:`Study.held_out`): curve error before (baseline) and after
-   (calibrated) per held-out test, mean over seeds ± seed scatter, ``gain = 1 − after/before``.
+   (calibrated) per held-out test, error of the seed-mean curve ± jackknife over seeds, and the
+   gain of :mod:`.gain`: the per-test gains 1 − after/before weighted by the inverse of their
+   variance (floored), with a bootstrap interval over the seeds (no new simulation).
 
 Every simulation goes through one injectable simulator (``simulate``, default
 :func:`~.design.sweep_simulate`: LAMMPS through :func:`lammps_triax.workflows.sweep.run_specs`);
@@ -55,6 +57,7 @@ from lammps_triax.discrepancy.checks import validate_options
 from lammps_triax.discrepancy.curves import curve_error, curve_features, model_error, rank_feature_names
 from lammps_triax.discrepancy.design import PlannedTest, Simulate, baseline_spec, plan_tests, shear_rate, spec_for_test, sweep_simulate
 from lammps_triax.discrepancy.features import curve_from_history
+from lammps_triax.discrepancy.gain import HeldOutTest, SeedMeanError, held_out_gain
 from lammps_triax.discrepancy.gp_calibration import calibrate as gp_calibrate
 from lammps_triax.discrepancy.matching import DensityLookup, density_lookups, match_tests, per_specimen_mu, prepared_void_ratio
 from lammps_triax.discrepancy.mechanisms import Context, get
@@ -154,6 +157,12 @@ class Study:
         if not curves:
             return float("nan"), float("nan")
         return model_error(curves, t.lab.curve, t.kind)
+
+    def seed_mean_error(self, purpose: str, t: PlannedTest) -> SeedMeanError:
+        """The curve error of the runs ``purpose`` of test t as a function of how often each seed's
+        curve enters the seed mean (:class:`~.gain.SeedMeanError`; the held-out bootstrap)."""
+        seeds = self.seeds_of(purpose, t.id)
+        return SeedMeanError.from_curves(seeds, self.table.curves(purpose, t.id, seeds), t.lab.curve, t.kind)
 
     def sigma_d(self, t: PlannedTest, name: str) -> float:
         """:func:`~.noise.sigma_d` of feature ``name`` of test t (its baseline seeds)."""
@@ -410,22 +419,24 @@ class Study:
         if not held:
             raise SpecError("no held-out tests: give fewer calibration tests")
         self.simulate(self.requests(spec, "after", held, o.seeds))
+        hg = held_out_gain([HeldOutTest(t.id, self.seed_mean_error("base", t), self.seed_mean_error("after", t))
+                            for t in held])
         per = {}
         for t in held:
-            (eb, sb), (ea, sa) = self.error("base", t), self.error("after", t)
-            per[t.id] = {"kind": t.kind, "p0_kPa": t.p0_kPa, "rd": t.rd, "error_before": eb, "error_before_se": sb,
-                         "error_after": ea, "error_after_se": sa, "gain": 1.0 - ea / eb,
+            v = hg.per_test[t.id]
+            per[t.id] = {"kind": t.kind, "p0_kPa": t.p0_kPa, "rd": t.rd,
+                         **{k: v[k] for k in ("error_before", "error_before_se", "error_after", "error_after_se",
+                                              "gain", "gain_sd", "weight", "paired", "seeds_before", "seeds_after")},
                          "errors_before_seeds": self.errors("base", t), "errors_after_seeds": self.errors("after", t)}
-        before = float(np.mean([v["error_before"] for v in per.values()]))
-        after = float(np.mean([v["error_after"] for v in per.values()]))
-        sb = math.sqrt(np.nansum([v["error_before_se"] ** 2 for v in per.values()])) / len(per)
-        sa = math.sqrt(np.nansum([v["error_after_se"] ** 2 for v in per.values()])) / len(per)
-        gain = 1.0 - after / before
-        gain_se = (after / before) * math.hypot(sa / after if after else 0.0, sb / before)
-        self.gain = {"held_out_tests": [t.id for t in held], "per_test": per, "error_before": before,
-                     "error_before_se": sb, "error_after": after, "error_after_se": sa, "gain": gain,
-                     "gain_se": gain_se, "definition": "curve error of the seed-mean curve; ± jackknife over seeds; "
-                                                       "gain = 1 - after/before"}
+        self.gain = {"held_out_tests": [t.id for t in held], "per_test": per,
+                     "error_before": float(np.mean([v["error_before"] for v in per.values()])),
+                     "error_before_se": math.sqrt(np.nansum([v["error_before_se"] ** 2 for v in per.values()])) / len(per),
+                     "error_after": float(np.mean([v["error_after"] for v in per.values()])),
+                     "error_after_se": math.sqrt(np.nansum([v["error_after_se"] ** 2 for v in per.values()])) / len(per),
+                     "gain": hg.summary(),
+                     "definition": "curve error of the seed-mean curve, ± jackknife over seeds; gain: per-test gains "
+                                   "1 - after/before, inverse-variance weighted, bootstrap interval over seeds "
+                                   "(lammps_triax/discrepancy/gain.py); error_before/after: plain means over the tests"}
         self._timed("held_out", t0)
         return self.gain
 
@@ -459,7 +470,9 @@ def _run_study(measured, baseline, out, options: Options, ranker, log, simulate)
     if r.winner is not None:
         study.calibrate()
         g = study.held_out()
-        log(f"  held-out error {g['error_before']:.4f} -> {g['error_after']:.4f}, gain {100 * g['gain']:.0f} %")
+        gg = g["gain"]
+        log(f"  held-out error {g['error_before']:.4f} -> {g['error_after']:.4f}, gain {100 * gg['mean']:.0f} % "
+            f"(95 % {100 * gg['lower95']:.0f} … {100 * gg['upper95']:.0f} %; unweighted {100 * gg['unweighted']:.0f} %)")
     study.timings["total"] = time.perf_counter() - t_start
     res = diagnosis(study)
     out = Path(out)
