@@ -97,6 +97,8 @@ def test_every_combination_tried_is_reported(two):
     assert both["chi2"] < one["chi2"] and both["ebic"] < one["ebic"]
     assert both["calibration_error"] < one["calibration_error"] and both["held_out_error"][0] < one["held_out_error"][0]
     assert both["held_out_error"][0] == pytest.approx(res["error_after"])    # the headline is the selected set's
+    assert both["held_out_gain"]["mean"] == pytest.approx(res["gain"]["mean"])
+    assert both["held_out_gain"]["mean"] > one["held_out_gain"]["mean"]
     assert {"cal0", "joint1-cal0", "joint0-after", "after"} <= set(study.table.purposes())
     report = (study.out / "report.md").read_text()
     assert "**Causes (calibrated jointly, in the order added):** " + " + ".join(res["ranking"]["selection"]["selected"]) in report
@@ -140,7 +142,7 @@ def test_joint_gp_calibration_gives_intervals(two):
         for p in m["parameters"].values():
             lo, hi = p["interval"]
             assert lo <= p["value"] <= hi
-    assert res["gain"] >= MIN_GAIN
+    assert res["gain"]["mean"] >= MIN_GAIN
 
 
 def test_not_separable_mechanisms_are_never_named_alone():

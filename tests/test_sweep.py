@@ -4,6 +4,7 @@ import dataclasses
 import json
 
 from conftest import fast_compress, small_spec
+from lammps_triax.model.record import resolve_record_path
 from lammps_triax.runs.runner import run_spec
 from lammps_triax.model.specs import Drained, Equilibrate, Output
 from lammps_triax.workflows.sweep import run_folder, run_specs
@@ -26,8 +27,10 @@ def test_run_with_the_same_first_stage_starts_after_it(tmp_path):
     res = run_specs([rough, stiff], out, jobs=1)
     assert [r.status for r in res] == ["complete", "complete"]
     rec = json.loads((res[0].folder / "run.json").read_text())
-    assert rec["first_stage_from"] == {"folder": str(b.folder), "used": True,
+    # the source named relative to the runs folder (no machine path), and read back to it
+    assert rec["first_stage_from"] == {"folder": b.folder.name, "used": True,
                                        "wall_s": json.loads((b.folder / "run.json").read_text())["stages"][0]["wall_s"]}
+    assert resolve_record_path(rec["first_stage_from"]["folder"], res[0].folder).resolve() == b.folder.resolve()
     assert "first_stage_from" not in json.loads((res[1].folder / "run.json").read_text())
     # independent: the same spec run alone, from its cloud
     alone = tmp_path / "alone"
@@ -68,3 +71,35 @@ def test_two_studies_sharing_a_runs_folder_wait_for_each_other(tmp_path):
     theirs = other.communicate(timeout=300)[0].strip().splitlines()[-1]
     assert {mine.status, theirs} == {"complete", "reused"}, (mine.status, mine.error, theirs)
     assert mine.ok and mine.history is not None and len(mine.history) > 3
+
+
+def test_a_folder_busy_past_the_bound_fails_that_run_only(tmp_path, monkeypatch):
+    """A process that hangs holding a run folder's lock does not hold the sweep up for ever: past
+    the bound the run fails, its reason naming the folder and the wait; the other runs go on."""
+    import time
+    from lammps_triax.runs.lock import RunLock
+    from lammps_triax.workflows import sweep
+    monkeypatch.setenv("LAMMPS_TRIAX_BUSY_WAIT_S", "0.6")
+    monkeypatch.setattr(sweep, "BUSY_POLL_S", 0.1)
+    out = tmp_path / "runs"
+    hung, other = _spec("hung"), _spec("other", friction=0.5)
+    held = RunLock(run_folder(hung, out))   # the hung holder (flock: another open file, so held against us too)
+    held.acquire()
+    try:
+        t0 = time.monotonic()
+        res = run_specs([hung, other], out, jobs=1)
+        took = time.monotonic() - t0
+    finally:
+        held.release()
+    assert res[0].status == "failed" and not res[0].ok
+    assert str(res[0].folder) in res[0].error and "busy" in res[0].error and "0.6 s" in res[0].error, res[0].error
+    assert res[1].status == "complete"
+    assert took < 120
+
+
+def test_a_bad_busy_wait_is_one_clear_error(tmp_path, monkeypatch):
+    import pytest
+    from lammps_triax.workflows import sweep
+    monkeypatch.setenv("LAMMPS_TRIAX_BUSY_WAIT_S", "soon")
+    with pytest.raises(ValueError, match="LAMMPS_TRIAX_BUSY_WAIT_S='soon' is not a time in seconds"):
+        run_specs([_spec("x")], tmp_path / "runs", jobs=1)

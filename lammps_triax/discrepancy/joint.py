@@ -34,6 +34,7 @@ from typing import Optional
 
 import numpy as np
 
+from lammps_triax.discrepancy.gain import HeldOutTest, held_out_gain
 from lammps_triax.discrepancy.gp_calibration import ON_BOUND, calibrate as gp_calibrate
 from lammps_triax.discrepancy.mechanisms import Parameter, apply_all, get
 from lammps_triax.model.specs import RunSpec
@@ -212,7 +213,8 @@ def held_out_error(study, purpose: str) -> tuple[float, float]:
 
 def hold_out_path(study) -> None:
     """Held-out runs of every calibrated set on the path but the last (whose runs are the study's
-    ``after`` of :meth:`~.study.Study.held_out`, not run twice), and each set's held-out error."""
+    ``after`` of :meth:`~.study.Study.held_out`, not run twice), and each set's held-out error and
+    gain (:func:`~.gain.held_out_gain`, as the headline's)."""
     held = [t for t in study.tests if t.role == "held-out"]
     last = len(study.path) - 1
     for j, entry in enumerate(study.path):
@@ -221,12 +223,16 @@ def hold_out_path(study) -> None:
             study.simulate(study.requests(calibrated_spec(study, entry["calibration"]), purpose, held, study.options.seeds))
         entry["held_out_purpose"] = purpose
         entry["held_out_error"], entry["held_out_error_se"] = held_out_error(study, purpose)
+        # the headline's gain (gain.py, weighted, bootstrap interval) for every set alike
+        g = held_out_gain([HeldOutTest(t.id, study.seed_mean_error("base", t), study.seed_mean_error(purpose, t))
+                           for t in held]).summary()
+        entry["held_out_gain"] = {k: g[k] for k in ("mean", "lower95", "upper95")}
 
 
 def combinations(study) -> list[dict]:
     """Every combination the selection tried, the winner alone first: mechanisms, k, χ², EBIC,
-    and for those on the forward path the fitted values, the calibration error (f after) and the
-    held-out error [mean, se]; the others null with the reason (module docstring)."""
+    and for those on the forward path the fitted values, the calibration error (f after), the
+    held-out error [mean, se] and gain {mean, lower95, upper95}; the others null with the reason (module docstring)."""
     sel = study.selection
     if sel is None:
         return []
@@ -243,6 +249,7 @@ def combinations(study) -> list[dict]:
                      "fitted": cal["fitted"] if cal else None,
                      "calibration_error": cal["objective_after"] if cal else None,
                      "held_out_error": [e.get("held_out_error"), e.get("held_out_error_se")] if e else None,
+                     "held_out_gain": e.get("held_out_gain") if e else None,
                      "reason": None if e else NOT_ON_PATH})
     return rows
 
