@@ -7,7 +7,7 @@ objects whose histories come from a closed-form model of a granular specimen:
 * preparation: e0 between the limit void ratios e_min(p′0), e_max(p′0), rising with μ_prep
   (e0 = e_min + (e_max − e_min) (μ_prep/0.51)^0.6), plus a seeded specimen scatter;
 * drained shear: q = p′0 M(ε) ε / (ε + ε_r), a hyperbola whose strength M rises with the
-  interparticle friction, the rolling cap η and the density, whose stiffness E0 (ε_r = M p′0/E0)
+  interparticle friction, the rolling resistance (η √(β/0.05)) and the density, whose stiffness E0 (ε_r = M p′0/E0)
   scales with Ec^0.7 and p′0^0.5 (Hertz: p′0^(1/3) more, matched at hertz_p_ref), with a peak
   that decays with strain; ε_v contracts over ε_r and then dilates at a rate rising with density;
 * undrained shear: the same q, with p′ = p′0 (1 − c ε/(ε + 0.01)) + q/3 (c falls with density);
@@ -58,8 +58,9 @@ def shear_curve(spec, kind: str, eps_end: float, n: int = 161) -> pd.DataFrame:
     e0 = prepared_e(p0, mu_prep, s.seed)
     e_min, e_max = limits(p0)
     D = (e_max - e0) / (e_max - e_min)
-    Mcs = 0.75 + 0.9 * m.friction + 0.12 * m.eta
-    dM = 0.45 * max(D, 0.0) + 0.1 * m.eta
+    rr = m.eta * math.sqrt(m.beta / 0.05)                   # rolling: the mobilised share grows with β
+    Mcs = 0.75 + 0.9 * m.friction + 0.12 * rr
+    dM = 0.45 * max(D, 0.0) + 0.1 * rr
     coh = 2.0 * m.surface_energy / p0                        # adhesion: relatively stronger at low p′0
     E0 = 120e3 * (m.Ec / 200e6) ** 0.7 * (p0 / 100.0) ** 0.5 * (1 + 0.6 * D)     # kPa
     if m.normal_model == "hertz":

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import FAST_COMPRESS
 from verdicts import constant_answer_passes, verdict as check_verdict
 
 from lammps_triax.discrepancy import mechanisms as M
@@ -38,23 +39,44 @@ P0S = (50.0, 400.0)
 DENSITIES = (("dense", 0.03), ("medium", 0.2))
 SPECIMENS = 3
 GRID = (0.0, 0.02, 0.05, 0.1, 0.2, 0.3, 0.51)
+#: the suite's fast isotropic compression (conftest.FAST_COMPRESS: servo gain and cap 8 /s); the
+#: compression was over half of each run's steps at the cap of 4 /s
+COMPRESS = FAST_COMPRESS
 CTX = M.Context(p_ref=1e3 * math.sqrt(P0S[0] * P0S[1]))      # what the pipeline uses by default
 BASE = RunSpec(name="hid", sample=Sample(n=200, cloud_solid_fraction=0.35),
-               stages=(Compress(max_rate=4.0), Equilibrate(), Drained(rate=RATE, eps_a_end=EPS)),
+               stages=(Compress(**COMPRESS), Equilibrate(), Drained(rate=RATE, eps_a_end=EPS)),
                output=Output(history_every=100))
-#: hidden parameter: (name, low, high, log-uniform); drawn with a generator seeded in the test
-DRAWS = {"interparticle_friction": ("mu", 0.50, 0.62, False),
-         "contact_stiffness": ("Ec", 550e6, 800e6, True),
-         "hertz_mindlin": ("p_ref", 90e3, 220e3, True),
-         "cohesion": ("gamma", 25.0, 40.0, False),
-         "rolling_resistance": ("eta", 0.8, 1.2, False),
-         "viscous_damping": ("zeta", 0.5, 0.8, False)}
+#: hidden parameters: (name, low, high, log-uniform) each; drawn with a generator seeded in the test
+DRAWS = {"interparticle_friction": (("mu", 0.50, 0.62, False),),
+         "contact_stiffness": (("Ec", 550e6, 800e6, True),),
+         "hertz_mindlin": (("p_ref", 90e3, 220e3, True),),
+         "cohesion": (("gamma", 25.0, 40.0, False),),
+         # the physically relevant range, where rolling resistance stands in for grain shape
+         "rolling_resistance": (("beta", 0.4, 1.0, True), ("eta", 0.6, 1.0, False)),
+         "viscous_damping": (("zeta", 0.5, 0.8, False),)}
+#: two mechanisms hidden at once (each drawn from its DRAWS range): the lab's two gaps, stiffness
+#: and strength
+PAIRS = {"contact_stiffness+interparticle_friction": ("contact_stiffness", "interparticle_friction")}
 #: in CI: three mechanisms whose held-out gain was measured at 0.78, 0.72 and 0.68 (friction, Ec,
 #: Hertz–Mindlin); cohesion is named correctly but its gain stays near 0.2 — it changes the
 #: packings, so relative-density matching against the baseline's limits mis-matches the densities
 #: of the extended model (see the issue note) — and neither η alone nor a contact dashpot is
 #: detectable in a quasi-static test to 4 % strain
-CI = ("interparticle_friction", "contact_stiffness", "hertz_mindlin")
+CI = ("interparticle_friction", "contact_stiffness", "hertz_mindlin", "rolling_resistance")
+#: known limits, measured (kept visible as xfail rather than dropped)
+KNOWN = {"cohesion": "held-out gain 0.21: the extended model's packings are looser, and matching by relative "
+                     "density against the baseline's limits puts the held-out medium sample at mu_prep 0.16 "
+                     "instead of 0.2; needs re-matching under the extended model",
+         "viscous_damping": (("zeta", 0.5, 0.8, False),)}
+#: two mechanisms hidden at once (each drawn from its DRAWS range): the lab's two gaps, stiffness
+#: and strength
+PAIRS = {"contact_stiffness+interparticle_friction": ("contact_stiffness", "interparticle_friction")}
+#: in CI: three mechanisms whose held-out gain was measured at 0.78, 0.72 and 0.68 (friction, Ec,
+#: Hertz–Mindlin); cohesion is named correctly but its gain stays near 0.2 — it changes the
+#: packings, so relative-density matching against the baseline's limits mis-matches the densities
+#: of the extended model (see the issue note) — and neither η alone nor a contact dashpot is
+#: detectable in a quasi-static test to 4 % strain
+CI = ("interparticle_friction", "contact_stiffness", "hertz_mindlin", "rolling_resistance")
 #: known limits, measured (kept visible as xfail rather than dropped)
 KNOWN = {"cohesion": "held-out gain 0.21: the extended model's packings are looser, and matching by relative "
                      "density against the baseline's limits puts the held-out medium sample at mu_prep 0.16 "
@@ -85,9 +107,17 @@ def options(figures: bool) -> Options:
                    lab_noise_kPa=NOISE.q_kPa)
 
 
-def draw(name: str, rng: np.random.Generator) -> float:
-    _, lo, hi, log = DRAWS[name]
-    return float(math.exp(rng.uniform(math.log(lo), math.log(hi))) if log else rng.uniform(lo, hi))
+def draw(name: str, rng: np.random.Generator) -> dict[str, float]:
+    return {p: float(math.exp(rng.uniform(math.log(lo), math.log(hi))) if log else rng.uniform(lo, hi))
+            for p, lo, hi, log in DRAWS[name]}
+
+
+def seed_of(hidden) -> int:
+    if hidden is None:
+        return 20239
+    if hidden in PAIRS:
+        return 20300 + sorted(PAIRS).index(hidden)
+    return 20240 + sorted(DRAWS).index(hidden)
 
 
 class Cases:
@@ -104,12 +134,13 @@ class Cases:
             return self.done[hidden]
         t0 = time.perf_counter()
         key = hidden or "none"
-        rng = np.random.default_rng(20240 + sorted(DRAWS).index(hidden) if hidden else 20239)
+        rng = np.random.default_rng(seed_of(hidden))
         model, value = BASE, None
         if hidden is not None:
-            mech = M.get(hidden)
-            value = draw(hidden, rng)
-            model = mech.apply(BASE, {DRAWS[hidden][0]: value}, CTX)
+            value = {}
+            for name in PAIRS.get(hidden, (hidden,)):
+                value[name] = draw(name, rng)
+                model = M.get(name).apply(model, value[name], CTX)
         runs = self.runs
         tests = generate(model, definitions(), self.root / "gen" / key, rate=RATE, rng=rng,
                          noise=NOISE, limit_mus=(GRID[0], GRID[-1]), jobs=2, runs_dir=runs)
@@ -117,7 +148,9 @@ class Cases:
         opts = dataclasses.replace(options(figures=hidden == CI[0]), runs_dir=str(runs))
         study = run_study(folder, BASE, self.root / "out" / key, opts, log=lambda *a: None)
         res = study.res
-        print(f"\nhidden {key} = {value}: {res['ranking']['decision']}; gain {res['gain']}; "
+        sel = (res["ranking"] or {}).get("selection") or {}
+        print(f"\nhidden {key} = {value}: {res['ranking']['decision']}; selection {sel.get('description')}; "
+              f"fitted {res['fitted_parameters']}; gain {res['gain']}; "
               f"{time.perf_counter() - t0:.0f} s")
         self.done[hidden] = (value, study)
         return self.done[hidden]
@@ -160,8 +193,7 @@ cloud_solid_fraction = 0.35
 history_every = 100
 [[stages]]
 kind = "compress"
-max_rate = 4.0
-[[stages]]
+""" + "".join(f"{k} = {v!r}\n" for k, v in COMPRESS.items()) + f"""[[stages]]
 kind = "equilibrate"
 [[stages]]
 kind = "drained"
@@ -219,3 +251,18 @@ def test_constant_answer_is_rejected(cases):
         passed = constant_answer_passes(computed, const, MIN_GAIN)
         assert len(passed) <= 1, f"constant answer {const} passed for {passed}"
         assert None not in passed       # the control never accepts a named cause
+
+
+@pytest.mark.parametrize("hidden", sorted(PAIRS))
+def test_two_hidden_mechanisms_are_found(cases, hidden):
+    """Two mechanisms hidden at once: the forward selection must add both, the joint calibration
+    fit both, and the held-out gain be at least half of the error."""
+    value, study = cases.get(hidden)
+    res = study.res
+    want = set(PAIRS[hidden])
+    sel = res["ranking"]["selection"]
+    assert res["cause"] in want, f"named {res['cause']} ({res['ranking']['decision']})"
+    assert set(sel["selected"]) == want, f"selected {sel['selected']} for hidden {value} ({sel['description']})"
+    assert [m["name"] for m in res["mechanisms"]] == list(sel["selected"])
+    gain = res["gain"]["mean"] if isinstance(res["gain"], dict) else res["gain"]
+    assert gain >= MIN_GAIN, f"held-out gain {gain} for hidden {value}"

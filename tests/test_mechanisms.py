@@ -8,6 +8,7 @@ of a damped linear contact, e = exp(−πζ/√(1 − ζ²)).
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import subprocess
 import sys
@@ -244,3 +245,25 @@ def test_plausible_ranges_lie_inside_the_allowed_ones_and_name_a_source():
                 assert p.is_plausible(getattr(Material(), p.field)), (m.name, p.name)
             assert not p.is_plausible(p.hi) or hi == p.hi
     assert seen >= 6
+
+
+def test_rolling_resistance_steps_beta_and_fits_beta_and_eta():
+    """β is the rolling candidate's primary axis (η alone has no signature at the baseline's
+    β = 0.05, where the rolling spring rarely reaches its cap), and the calibration fits both."""
+    base = RunSpec()
+    mech = M.get("rolling_resistance")
+    assert mech.primary.name == "beta" and {p.name for p in mech.fitted} == {"beta", "eta"}
+    spec, du = mech.probe(base)
+    assert spec.material.beta > base.material.beta and spec.material.eta == base.material.eta
+    assert du == pytest.approx(math.log(spec.material.beta / base.material.beta))
+
+
+def test_cohesion_is_ranked_over_the_hertz_contact():
+    """Cohesion's DMT switch turns the Hertz contact on too: its signature is taken against the
+    hertz_mindlin probe, which must be the same Hertz contact (same p_ref) without adhesion."""
+    base = RunSpec()
+    ctx = M.Context(p_ref=141e3)
+    coh, _ = M.get("cohesion").probe(base, ctx)
+    hz, _ = M.get("hertz_mindlin").probe(base, ctx)
+    assert M.get("cohesion").signature_over == "hertz_mindlin"
+    assert dataclasses.replace(coh.material, surface_energy=0.0) == hz.material

@@ -104,6 +104,10 @@ class Mechanism:
     runnable: bool = True
     note: str = ""
     fit: tuple[str, ...] = ()            # parameters the calibration fits (default: the primary one)
+    #: the candidate whose signature runs are this one's reference (None: the baseline runs): a
+    #: mechanism whose switch turns another one's physics on as well (cohesion's DMT contact needs
+    #: the Hertz contact) is ranked by what it adds over that physics, so that the two stay separable
+    signature_over: Optional[str] = None
 
     @property
     def primary(self) -> Parameter:
@@ -199,13 +203,17 @@ MECHANISMS: dict[str, Mechanism] = {m.name: m for m in (
                           "measured grain-to-grain friction of quartz is lower"),)),
     Mechanism(
         "rolling_resistance",
-        "Resistance of grains to rolling (η caps the rolling moment, β its stiffness): the usual stand-in for "
-        "grain angularity — more strength and dilatancy, mostly at larger strains.",
-        (Parameter("eta", "eta", "η", "", 0.0, 2.0, step=0.25, halfwidth=0.5, plausible=(0.0, 1.0),
-                   source="rolling resistance as the stand-in for grain shape: η and β up to about 1 "
+        "Resistance of grains to rolling (β sets the rolling stiffness kr = β ks r1 r2, η caps the rolling moment "
+        "at η r̄ Fn): the usual stand-in for grain angularity — more strength and dilatancy, mostly at larger "
+        "strains.  β is the primary axis: at the baseline's β = 0.05 the rolling spring rarely reaches its cap, "
+        "so η alone has no signature; the calibration fits β and η together.",
+        (Parameter("beta", "beta", "β", "", 0.005, 2.0, step=math.log(4.0), halfwidth=2.5, log=True,
+                   plausible=(0.005, 1.0),
+                   source="rolling resistance as the stand-in for grain shape: β and η up to about 1 "
                           "(Rorato et al. 2021 relate them to sphericity)"),
-         Parameter("beta", "beta", "β", "", 0.0, 2.0, step=0.1, halfwidth=0.3, plausible=(0.0, 1.0),
-                   source="as η"))),
+         Parameter("eta", "eta", "η", "", 0.0, 2.0, step=0.25, halfwidth=0.75, plausible=(0.0, 1.0),
+                   source="as β")),
+        fit=("beta", "eta")),
     Mechanism(
         "contact_stiffness",
         "Contact modulus Ec (kn = 2 Ec R_eff): scales the elastic, small-strain stiffness at every pressure "
@@ -235,8 +243,9 @@ MECHANISMS: dict[str, Mechanism] = {m.name: m for m in (
         (Parameter("gamma", "surface_energy", "γ", "J/m2", 0.0, 500.0, step=20.0, halfwidth=40.0, off=0.0,
                    plausible=(0.0, 1.0), source="surface energy of clean quartz is of order 0.1-1 J/m2; a "
                                                "clean uniform sand shows no cohesion in a triaxial test"),),
-        new_physics=True, switch=_hertz_on,
-        note="switching it on also switches on the Hertz contact (DMT needs it), matched at the reference pressure"),
+        new_physics=True, switch=_hertz_on, signature_over="hertz_mindlin",
+        note="switching it on also switches on the Hertz contact (DMT needs it), matched at the reference pressure; "
+             "its signature is the change over the Hertz contact alone (the hertz_mindlin probe)"),
     Mechanism(
         "particle_shape",
         "Non-spherical grains (interlocking): rigid clumps of spheres with fix rigid/small.",

@@ -20,7 +20,9 @@ original ``.dat`` files) and a baseline program, :func:`run_study` runs the step
    ``z = (measured − mean over seeds) / σ``, with the trends across tests (:mod:`.discrepancies`).
 3. **Signatures** (:meth:`Study.signatures`).  For every candidate of :mod:`.mechanisms` the
    baseline runs repeated with the mechanism's primary parameter stepped (paired seeds): the
-   change of the ranking features per unit parameter; and the density nuisance.
+   change of the ranking features per unit parameter (against the baseline runs, or against the
+   runs of the candidate a mechanism needs, ``Mechanism.signature_over``: cohesion over Hertz);
+   and the density nuisance.
 4. **Ranking** (:meth:`Study.rank`).  :func:`~.ranking.rank_mechanisms` fits each signature to the
    discrepancy vector (weighted least squares, noise units σ_d = √(σ² (s² + 1/n_seeds) + σ_lab²))
    and names the winner with its explained fraction and the runner-up, or says "no significant
@@ -202,12 +204,18 @@ class Study:
         self._timed("compare", t0)
 
     # ----------------------------------------------------------------- 3. signatures
-    def _paired_change(self, purpose: str, t: PlannedTest, feat: str, seeds: Sequence[int]) -> float:
+    def _paired_change(self, purpose: str, t: PlannedTest, feat: str, seeds: Sequence[int], ref: str = "base") -> float:
         return float(np.mean([self.table.features(purpose, t.id, s).get(feat, np.nan)
-                              - self.table.features("base", t.id, s).get(feat, np.nan) for s in seeds]))
+                              - self.table.features(ref, t.id, s).get(feat, np.nan) for s in seeds]))
 
-    def _paired_seeds(self, purpose: str, t: PlannedTest) -> list[int]:
-        return [s for s in self.options.signature_seeds if self.table.has(purpose, t.id, s) and self.table.has("base", t.id, s)]
+    def _paired_seeds(self, purpose: str, t: PlannedTest, ref: str = "base") -> list[int]:
+        return [s for s in self.options.signature_seeds if self.table.has(purpose, t.id, s) and self.table.has(ref, t.id, s)]
+
+    def _signature_reference(self, name: str) -> str:
+        """The runs a candidate's signature is taken against: the baseline's, or those of the
+        candidate it is ranked over (``Mechanism.signature_over``) where that one is a candidate."""
+        over = get(name).signature_over
+        return f"sig-{over}" if over and over in self.options.mechanisms else "base"
 
     def signatures(self) -> dict[str, pd.Series]:
         """Every candidate's signature (paired seeds) and the density nuisance's."""
@@ -226,10 +234,11 @@ class Study:
         self.sig = {}
         for name in o.mechanisms:
             col = {}
+            ref = self._signature_reference(name)
             for t in self.tests:
-                seeds = self._paired_seeds(f"sig-{name}", t)
+                seeds = self._paired_seeds(f"sig-{name}", t, ref)
                 for feat in rank_feature_names(t.kind, t.eps_end):
-                    col[f"{t.id}:{feat}"] = (self._paired_change(f"sig-{name}", t, feat, seeds) / steps[name]
+                    col[f"{t.id}:{feat}"] = (self._paired_change(f"sig-{name}", t, feat, seeds, ref) / steps[name]
                                              / self.sigma_d(t, feat)) if seeds else np.nan
             self.sig[name] = pd.Series(col, dtype=float)
         self.sig_steps = steps
