@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import FAST_COMPRESS
-from verdicts import constant_answer_passes, verdict as check_verdict
+from verdicts import constant_answer_passes, verdict as check_verdict, verdict_set
 
 from lammps_triax.discrepancy import mechanisms as M
 from lammps_triax.discrepancy.options import Options
@@ -241,14 +241,10 @@ def test_constant_answer_is_rejected(cases):
 
 @pytest.mark.parametrize("hidden", sorted(PAIRS))
 def test_two_hidden_mechanisms_are_found(cases, hidden):
-    """Two mechanisms hidden at once: the forward selection must add both, the joint calibration
-    fit both, and the held-out gain be at least half of the error."""
+    """Two mechanisms hidden at once: the ranking names one, the re-ranked residual of its
+    calibration adds the other, the joint calibration keeps both, and the held-out gain is at
+    least half of the error."""
     value, study = cases.get(hidden)
     res = study.res
-    want = set(PAIRS[hidden])
-    sel = res["ranking"]["selection"]
-    assert res["cause"] in want, f"named {res['cause']} ({res['ranking']['decision']})"
-    assert set(sel["selected"]) == want, f"selected {sel['selected']} for hidden {value} ({sel['description']})"
-    assert [m["name"] for m in res["mechanisms"]] == list(sel["selected"])
-    gain = res["gain"]["mean"] if isinstance(res["gain"], dict) else res["gain"]
-    assert gain >= MIN_GAIN, f"held-out gain {gain} for hidden {value}"
+    problems = verdict_set(res, set(PAIRS[hidden]), MIN_GAIN)
+    assert not problems, f"hidden {value}: " + "; ".join(problems) + f" (path {res['combinations']})"

@@ -55,16 +55,12 @@ def constant_answer_passes(computed: dict, const: str, min_gain: float, require_
 
 
 def verdict_set(res: dict, hidden: set, min_gain: float) -> list[str]:
-    """What is wrong with a diagnosis of data hiding several mechanisms ``hidden``: the forward
-    selection must select exactly them (the ranking's cause one of them), the final model (the
-    calibrated set) hold all of them, and the held-out gain (``gain.mean``) reach ``min_gain``;
+    """What is wrong with a diagnosis of data hiding several mechanisms ``hidden``: the ranking's
+    cause one of them, the model (the last set the re-ranked residuals kept) exactly them, and the held-out gain (``gain.mean``) reach ``min_gain``;
     empty: it passes."""
     problems = []
-    sel = (res["ranking"] or {}).get("selection")
     if res["cause"] not in hidden:
         problems.append(f"named {res['cause']!r}, not one of {sorted(hidden)}")
-    if sel is None or set(sel["selected"]) != hidden:
-        problems.append(f"selected {sel and sel['selected']} instead of {sorted(hidden)}")
     if {m["name"] for m in res.get("mechanisms") or []} != hidden:
         problems.append(f"calibrated {[m['name'] for m in res.get('mechanisms') or []]} instead of {sorted(hidden)}")
     g = res["gain"]

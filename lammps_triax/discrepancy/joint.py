@@ -17,12 +17,24 @@ on the stacked vector.  Never worse than the start: when no evaluation beats the
 the baseline is kept.  Every parameter outside its plausible range is flagged.  For one
 mechanism this is the calibration the study always did (same tags, bounds and evaluations).
 
-**The forward path** (:func:`calibrate_path`).  The selection adds mechanisms one at a time;
-each nested set {m1}, {m1, m2}, ... on that path is calibrated and measured on the held-out
-tests, the last (the selected set) being the study's model.  The other combinations the
-selection tried are reported with their χ² and EBIC only: calibrating every tried combination
-costs a full calibration (``maxiter`` batches of runs) each, M − j of them at step j, for sets
-the criterion already rejected.
+**The path** (:func:`calibrate_path`): re-rank the residual.  The ranking's winner is
+calibrated and held out first.  Then the *residual* discrepancy of that calibrated model,
+
+    d′_i = (measured_i − seed mean of the calibrated model's runs_i) / σ_d,i(n′),
+
+(calibration tests: the best evaluation's runs, n′ calibration seeds; held-out tests: its
+held-out runs, all seeds; σ_d with the runs' own seed count) is fitted by the baseline's
+signatures with the set's own mechanisms kept in (:func:`~.selection.forward_select` from the
+set), and the candidate the extended BIC adds is added: so a residual that the set's own
+signatures explain (a calibration the linear estimate could not reach) adds nothing, while one
+that needs a new signature adds it.  The larger set is calibrated jointly, starting from the
+previous set's fitted values, and kept only if its calibration error beats the previous set's
+(never worse than the start, applied to each step); then held out; and so on, up to
+``max_mechanisms``.  Every set on the path is calibrated and held out; the other combinations
+each residual step tried are reported with their χ² and EBIC only: calibrating every tried
+combination costs a full calibration (``maxiter`` batches of runs) each, M − j of them at step j,
+for sets the criterion already rejected.  The selection of :meth:`~.study.Study.rank` (from the
+baseline's discrepancy, linearised at the baseline) is reported beside it as the preview.
 """
 from __future__ import annotations
 
@@ -33,14 +45,18 @@ from collections.abc import Mapping, Sequence
 from typing import Optional
 
 import numpy as np
+import pandas as pd
 
+from lammps_triax.discrepancy.curves import rank_feature_names
 from lammps_triax.discrepancy.gain import HeldOutTest, held_out_gain
 from lammps_triax.discrepancy.gp_calibration import ON_BOUND, calibrate as gp_calibrate
 from lammps_triax.discrepancy.mechanisms import Parameter, apply_all, get
+from lammps_triax.discrepancy.selection import forward_select
 from lammps_triax.model.specs import RunSpec
 from lammps_triax.model.validation import SpecError
 
 NOT_ON_PATH = "not calibrated: not on the forward path"
+REJECTED = "calibrated, not kept: its calibration error did not beat the previous set's"
 
 
 def _params(names: Sequence[str]) -> list[tuple[str, Parameter]]:
@@ -67,10 +83,12 @@ def calibrated_spec(study, cal: dict) -> RunSpec:
     return study.base if cal.get("kept_baseline") else spec_of(study, cal["mechanisms"], cal["fitted"])
 
 
-def calibrate(study, names: Sequence[str], delta_u: Optional[Mapping[str, float]] = None, prefix: str = "cal") -> dict:
+def calibrate(study, names: Sequence[str], delta_u: Optional[Mapping[str, float]] = None, prefix: str = "cal",
+              start_values: Optional[Mapping[str, float]] = None) -> dict:
     """Fit the set ``names`` jointly (module docstring).  ``delta_u``: the linear estimate of each
     mechanism's primary parameter (default: the ranking's); ``prefix``: the run purposes of the
-    evaluations (``prefix0``, ``prefix1``, ...)."""
+    evaluations (``prefix0``, ``prefix1``, ...); ``start_values``: parameters that start at these
+    values instead (those of the mechanisms a previous step already fitted)."""
     from scipy import optimize
     t0 = time.perf_counter()
     o = study.options
@@ -92,6 +110,7 @@ def calibrate(study, names: Sequence[str], delta_u: Optional[Mapping[str, float]
         step = abs(study.sig_steps.get(n, 1.0))
         du = float(np.clip(du, -4 * step, 4 * step))
         st = mech.start(study.base, du, study.ctx)
+        st.update({k: v for k, v in (start_values or {}).items() if k in st})
         start.update(st)
         base_vals = mech.values(study.base)
         for p in mech.fitted:
@@ -174,34 +193,7 @@ def parameter_of(names: Sequence[str], pname: str) -> Parameter:
     return next(p for _, p in _params(names) if p.name == pname)
 
 
-# ============================================================================ the forward path
-def forward_path(study) -> list[tuple[tuple[str, ...], Optional[Mapping[str, float]]]]:
-    """The nested sets of the forward selection, with each one's linear estimates Δu per
-    mechanism (None for the first: the ranking's, as a single calibration always used)."""
-    w = study.ranking.winner
-    path: list = [((w,), None)]
-    sel = study.selection
-    if sel is None:
-        return path
-    for s in sel.steps:
-        if s.added is None:
-            break
-        combo = next(c for c in s.tried if c.mechanisms[-1] == s.added)
-        path.append((combo.mechanisms, {m: float(v[0]) for m, v in combo.delta_theta.items()}))
-    return path
-
-
-def calibrate_path(study) -> list[dict]:
-    """Calibrate every set on the forward path ({winner} first, with the purposes ``cal0``...,
-    then ``joint1-cal0``...); the last, the selected set, becomes ``study.calibration``.
-    ``study.path``: one entry per set, {mechanisms, calibration, and after :func:`hold_out_path`
-    held_out_purpose, held_out_error, held_out_error_se}."""
-    study.path = [{"mechanisms": list(names), "calibration": calibrate(study, names, du, "cal" if j == 0 else f"joint{j}-cal")}
-                  for j, (names, du) in enumerate(forward_path(study))]
-    study.calibration = study.path[-1]["calibration"]
-    return study.path
-
-
+# ============================================================================ the path
 def held_out_error(study, purpose: str) -> tuple[float, float]:
     """Mean curve error of the runs ``purpose`` over the held-out tests, and its se
     (√(Σ_t se_t²) / n, se_t the jackknife se of test t's seed-mean error)."""
@@ -211,60 +203,155 @@ def held_out_error(study, purpose: str) -> tuple[float, float]:
             math.sqrt(float(np.nansum([s ** 2 for _, s in errs]))) / len(errs))
 
 
-def hold_out_path(study) -> None:
-    """Held-out runs of every calibrated set on the path but the last (whose runs are the study's
-    ``after`` of :meth:`~.study.Study.held_out`, not run twice), and each set's held-out error and
-    gain (:func:`~.gain.held_out_gain`, as the headline's)."""
+def hold_out(study, entry: dict, purpose: str) -> None:
+    """The held-out runs of a calibrated set (``purpose``), its held-out error and gain
+    (:func:`~.gain.held_out_gain`, as the headline's)."""
     held = [t for t in study.tests if t.role == "held-out"]
-    last = len(study.path) - 1
-    for j, entry in enumerate(study.path):
-        purpose = "after" if j == last else f"joint{j}-after"
-        if j != last:
-            study.simulate(study.requests(calibrated_spec(study, entry["calibration"]), purpose, held, study.options.seeds))
-        entry["held_out_purpose"] = purpose
-        entry["held_out_error"], entry["held_out_error_se"] = held_out_error(study, purpose)
-        # the headline's gain (gain.py, weighted, bootstrap interval) for every set alike
-        g = held_out_gain([HeldOutTest(t.id, study.seed_mean_error("base", t), study.seed_mean_error(purpose, t))
-                           for t in held]).summary()
-        entry["held_out_gain"] = {k: g[k] for k in ("mean", "lower95", "upper95")}
+    study.simulate([r for r in study.requests(calibrated_spec(study, entry["calibration"]), purpose, held,
+                                              study.options.seeds)
+                    if not study.table.has(purpose, r.test.id, r.seed)])
+    entry["held_out_purpose"] = purpose
+    entry["held_out_error"], entry["held_out_error_se"] = held_out_error(study, purpose)
+    g = held_out_gain([HeldOutTest(t.id, study.seed_mean_error("base", t), study.seed_mean_error(purpose, t))
+                       for t in held]).summary()
+    entry["held_out_gain"] = {k: g[k] for k in ("mean", "lower95", "upper95")}
+
+
+def residual_vector(study, entry: dict) -> pd.Series:
+    """d′ of a calibrated set over the ranking's features (module docstring)."""
+    o = study.options
+    cal = entry["calibration"]
+    vals = {}
+    for t in study.tests:
+        if cal.get("kept_baseline"):
+            purpose, seeds = "base", o.seeds
+        elif t.role == "calibration":
+            purpose, seeds = cal["best_tag"], o.calibration_seeds
+        else:
+            purpose, seeds = entry["held_out_purpose"], o.seeds
+        ok = study.table.seeds(purpose, t.id, seeds)
+        for name in rank_feature_names(t.kind, t.eps_end):
+            sim = [study.table.features(purpose, t.id, s).get(name, np.nan) for s in ok]
+            meas = study.lab_feat[t.id].get(name, np.nan)
+            vals[f"{t.id}:{name}"] = ((meas - float(np.mean(sim))) / study.sigma_d(t, name, len(ok))
+                                      if ok else float("nan"))
+    return pd.Series(vals, dtype=float).reindex(study.d.index)
+
+
+def residual_selection(study, entry: dict):
+    """One forward step on the residual of a calibrated set, its mechanisms kept in
+    (:func:`~.selection.forward_select`), or None where no candidate is left."""
+    names = tuple(entry["mechanisms"])
+    sigs = study.ranked_signatures
+    if not set(sigs) - set(names) or not set(names) <= set(sigs):
+        return None
+    return forward_select(residual_vector(study, entry), sigs, cov=study.rank_cov, start=names,
+                          max_mechanisms=len(names) + 1)
+
+
+def calibrate_path(study, max_mechanisms: int = 3) -> list[dict]:
+    """The path of re-ranked residuals (module docstring): {winner} calibrated (purposes ``cal0``...)
+    and held out (``after``), then each set the residual asks for (``joint{j}-cal0``...,
+    ``joint{j}-after``).  ``study.path``: one entry per kept set {mechanisms, calibration,
+    held_out_purpose, held_out_error, held_out_error_se, held_out_gain, residual}; a set whose
+    calibration did not beat the previous one is kept in ``study.rejected``; the last kept set
+    is ``study.calibration``, the model."""
+    names: tuple[str, ...] = (study.ranking.winner,)
+    du: Optional[dict] = None
+    start_values: Optional[dict] = None
+    study.path, study.rejected = [], []
+    while True:
+        j = len(study.path)
+        cal = calibrate(study, names, du, "cal" if j == 0 else f"joint{j}-cal", start_values)
+        if j and not cal["objective_after"] < study.path[-1]["calibration"]["objective_after"]:
+            study.rejected.append({"mechanisms": list(names), "calibration": cal, "reason": REJECTED})
+            study.log(f"  {' + '.join(names)}: {REJECTED}")
+            break
+        entry = {"mechanisms": list(names), "calibration": cal, "residual": None}
+        hold_out(study, entry, "after" if j == 0 else f"joint{j}-after")
+        study.path.append(entry)
+        if len(names) >= max_mechanisms:
+            break
+        sel = residual_selection(study, entry)
+        step = sel.steps[0] if sel is not None and sel.steps else None
+        if sel is not None:
+            entry["residual"] = {"chi2": sel.chi2_total, "n_features": sel.n_features,
+                                 "chi2_set": sel.start.chi2 if sel.start else None,
+                                 "added": step.added if step else None,
+                                 "delta_bic": step.delta_bic if step else None,
+                                 "not_separable": list(step.not_separable) if step else [],
+                                 "tried": [{"mechanisms": list(c.mechanisms), "k": c.k, "chi2": c.chi2, "ebic": c.bic}
+                                           for c in (step.tried if step else ())]}
+        if step is None or step.added is None:
+            break
+        combo = next(c for c in step.tried if c.mechanisms[-1] == step.added)
+        du = {step.added: float(combo.delta_theta[step.added][0])}
+        # the kept mechanisms start where the residual's fit moves them from their fitted values
+        # (the new one takes over part of what they absorbed alone)
+        start_values = dict(cal["fitted"])
+        for n in names:
+            prim = get(n).primary
+            if prim.name in start_values and n in combo.delta_theta:
+                step_n = abs(study.sig_steps.get(n, 1.0))
+                shift = float(np.clip(combo.delta_theta[n][0], -4 * step_n, 4 * step_n))
+                start_values[prim.name] = prim.clip(prim.from_fit(prim.to_fit(start_values[prim.name]) + shift))
+        names = names + (step.added,)
+        study.log(f"  residual of {' + '.join(entry['mechanisms'])}: + {step.added} (ΔBIC {step.delta_bic:+.1f})")
+    study.calibration = study.path[-1]["calibration"]
+    return study.path
 
 
 def combinations(study) -> list[dict]:
-    """Every combination the selection tried, the winner alone first: mechanisms, k, χ², EBIC,
-    and for those on the forward path the fitted values, the calibration error (f after), the
-    held-out error [mean, se] and gain {mean, lower95, upper95}; the others null with the reason (module docstring)."""
-    sel = study.selection
-    if sel is None:
+    """Every set calibrated (the path, then the rejected ones) and every other combination the
+    residual steps tried: mechanisms, k, the residual χ² and EBIC of the step that tried it (the
+    winner alone: the ranking's fit), and for the calibrated ones the fitted values, the
+    calibration error (f after), the held-out error [mean, se] and gain {mean, lower95, upper95};
+    the others null with the reason (module docstring)."""
+    if not study.path:
         return []
-    on_path = {tuple(e["mechanisms"]): e for e in study.path}
-    rows, seen = [], set()
-    for c in (sel.start, *sel.tried):
-        if c is None or c.mechanisms in seen:
-            continue
-        seen.add(c.mechanisms)
-        e = on_path.get(c.mechanisms)
-        cal = e["calibration"] if e else None
-        rows.append({"mechanisms": list(c.mechanisms), "k": c.k, "chi2": c.chi2, "ebic": c.bic,
-                     "selected": c.mechanisms == sel.final.mechanisms, "on_forward_path": e is not None,
+    final = tuple(study.path[-1]["mechanisms"])
+    fit_of: dict = {}
+    r = study.ranking
+    w = study.path[0]["mechanisms"][0]
+    f = next((x for x in r.fits if x.name == w), None) if r is not None else None
+    if f is not None:
+        fit_of[(w,)] = (1, f.chi2_residual, None)
+    for e in study.path:
+        for c in (e.get("residual") or {}).get("tried", []):
+            fit_of.setdefault(tuple(c["mechanisms"]), (c["k"], c["chi2"], c["ebic"]))
+    rows = []
+
+    def row(mechs, cal=None, e=None, reason=None):
+        k, chi2, ebic = fit_of.get(tuple(mechs), (len(mechs), None, None))
+        rows.append({"mechanisms": list(mechs), "k": k, "chi2": chi2, "ebic": ebic,
+                     "selected": tuple(mechs) == final, "on_forward_path": e is not None,
                      "fitted": cal["fitted"] if cal else None,
                      "calibration_error": cal["objective_after"] if cal else None,
-                     "held_out_error": [e.get("held_out_error"), e.get("held_out_error_se")] if e else None,
-                     "held_out_gain": e.get("held_out_gain") if e else None,
-                     "reason": None if e else NOT_ON_PATH})
+                     "held_out_error": [e["held_out_error"], e["held_out_error_se"]] if e else None,
+                     "held_out_gain": e["held_out_gain"] if e else None, "reason": reason})
+    for e in study.path:
+        row(e["mechanisms"], e["calibration"], e)
+    for x in study.rejected:
+        row(x["mechanisms"], x["calibration"], reason=x["reason"])
+    done = {tuple(x["mechanisms"]) for x in rows}
+    for m in fit_of:
+        if m not in done:
+            row(m, reason=NOT_ON_PATH)
     return rows
 
 
 def not_separable(study) -> dict[str, list[str]]:
-    """Per selected mechanism, the candidates it could not be told from: the selection step that
-    added it (its not_separable group, it excluded); the winner: the ranking's runner-up where
-    the ranking was ambiguous."""
-    out = {m: [] for m in (study.selection.selected if study.selection else ())}
+    """Per mechanism of the model, the candidates it could not be told from: the residual step
+    that added it (its not_separable group, it excluded); the winner: the ranking's runner-up
+    where the ranking was ambiguous."""
+    out = {m: [] for m in (study.path[-1]["mechanisms"] if study.path else ())}
     r = study.ranking
     if r is not None and r.winner in out and r.ambiguous and r.runner_up:
         out[r.winner] = [r.runner_up]
-    for s in (study.selection.steps if study.selection else ()):
-        if s.added is not None and len(s.not_separable) > 1:
-            out[s.added] = [m for m in s.not_separable if m != s.added]
+    for e in study.path:
+        res = e.get("residual") or {}
+        if res.get("added") in out and len(res.get("not_separable", [])) > 1:
+            out[res["added"]] = [m for m in res["not_separable"] if m != res["added"]]
     return out
 
 

@@ -77,6 +77,10 @@ def diagnosis(study) -> dict:
         "cause": r.winner if r is not None else None,
         "mechanisms": mechanisms_summary(study),
         "combinations": combinations(study),
+        "path": [{"mechanisms": e["mechanisms"], "calibration_error": e["calibration"]["objective_after"],
+                  "held_out_error": e["held_out_error"], "residual": e["residual"]} for e in study.path],
+        "rejected": [{"mechanisms": x["mechanisms"], "calibration_error": x["calibration"]["objective_after"],
+                      "reason": x["reason"]} for x in study.rejected],
         "fitted_parameters": cal["fitted"] if cal else None,
         "calibration": cal,
         "error_before": g["error_before"] if g else None,
@@ -106,7 +110,8 @@ def write_figures(study, folder: Path) -> list[Path]:
         plt.close(fig)
         paths.append(folder / name)
 
-    has_after = bool(study.table.rows("after"))
+    after = study.path[-1]["held_out_purpose"] if study.path else "after"    # the model's held-out runs
+    has_after = bool(study.table.rows(after))
     cal_tag = study.calibration["best_tag"] if study.calibration else None
     for t in study.tests:
         fig, axes = plt.subplots(1, 2, figsize=(10, 4))
@@ -119,7 +124,7 @@ def write_figures(study, folder: Path) -> list[Path]:
             for i, s in enumerate(study.seeds_of("base", t.id)):
                 c = study.table["base", t.id, s].curve
                 ax.plot(c[x] * sx, c[y] * sy, color="tab:blue", lw=1, alpha=0.7, label="baseline (seeds)" if i == 0 else None)
-            for tag, color, lbl in (("after", "tab:red", "calibrated (seeds)"), (cal_tag, "tab:red", "calibrated (seeds)")):
+            for tag, color, lbl in ((after, "tab:red", "calibrated (seeds)"), (cal_tag, "tab:red", "calibrated (seeds)")):
                 if tag is None:
                     continue
                 seeds = study.seeds_of(tag, t.id)
@@ -201,9 +206,11 @@ def cause_line(res: dict) -> str:
 
 def _combinations(res: dict) -> list[str]:
     """The table of every combination the forward selection tried."""
-    L = ["", "## Combinations tried (forward selection, extended BIC)", "",
-         "Each set on the forward path is calibrated jointly and held out; the others are not "
-         "(a full calibration each, for sets the criterion rejected).", "",
+    L = ["", "## Combinations tried (re-ranked residuals, extended BIC)", "",
+         "Each set on the path is calibrated jointly and held out; its residual is re-ranked with the "
+         "set's own mechanisms kept in (χ² and EBIC of that fit; the winner alone: the ranking's fit); "
+         "the other sets a step tried are not calibrated (a full calibration each, for sets the "
+         "criterion rejected).", "",
          "| mechanisms | k | χ² | EBIC | calibration error | held-out error | held-out gain (95 %) | |",
          "|---|---|---|---|---|---|---|---|"]
     for c in res["combinations"]:
@@ -266,9 +273,9 @@ def write_report(study, res: dict, path: Path, figs: Sequence[Path]) -> None:
                      f"{_fmt(f['p_value'], 2)} |")
         if r.get("selection"):
             s = r["selection"]
-            L += ["", f"Further mechanisms by the extended BIC (selection.py): {s['description']}. "
-                  f"Selected (calibrated jointly): {', '.join(s['selected'])}." + (" Some are not separable by these features."
-                                                                                 if s["ambiguous"] else "")]
+            L += ["", f"Preview, linearised at the baseline (extended BIC, selection.py): {s['description']}"
+                  + (" (some not separable by these features)" if s["ambiguous"] else "")
+                  + ". The model's mechanisms come from the re-ranked residuals of the calibrated sets (below)."]
         if r.get("chi2_shares"):
             L += ["", "Features that carry most of χ² (d = measured − simulated in noise units; floors in "
                   "lammps_triax/discrepancy/noise.py):", "", "| feature | d | share of χ² | cumulative |", "|---|---|---|---|"]

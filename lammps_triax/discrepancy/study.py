@@ -30,15 +30,15 @@ original ``.dat`` files) and a baseline program, :func:`run_study` runs the step
 5. **Calibration** (:meth:`Study.calibrate_path`, :mod:`.joint`).  The winner switched on and its
    parameter(s) fitted on the calibration tests with scipy (bounded Brent for one parameter,
    Nelder–Mead for more, or the ``gp`` surrogate) on the mean curve error, starting from the
-   ranking's linear estimate; every evaluation is kept.  Where the forward selection (extended
-   BIC, :mod:`.selection`) adds mechanisms to the winner, every nested set on its path is then
-   calibrated jointly (all its parameters in one vector), the selected set being the model.
-6. **Held-out gain** (:meth:`Study.held_out`): curve error before (baseline) and after
-   (calibrated selected set) per held-out test, error of the seed-mean curve ± jackknife over
-   seeds, and the gain of :mod:`.gain`: the per-test gains 1 − after/before weighted by the
-   inverse of their variance (floored), with a bootstrap interval over the seeds (no new
-   simulation); and the held-out error of every other set on the forward path
-   (:func:`~.joint.hold_out_path`).
+   ranking's linear estimate; every evaluation is kept.  Then the residual is re-ranked: the
+   calibrated model's own discrepancy, fitted by the signatures with its mechanisms kept in; a
+   candidate the extended BIC (:mod:`.selection`) adds is calibrated jointly with the set (all
+   parameters in one vector) and kept if it beats the set's calibration error; and so on.
+6. **Held-out gain** (:meth:`Study.held_out`): curve error before (baseline) and after (the
+   last set kept) per held-out test, error of the seed-mean curve ± jackknife over seeds, and
+   the gain of :mod:`.gain`: the per-test gains 1 − after/before weighted by the inverse of
+   their variance (floored), with a bootstrap interval over the seeds (no new simulation); every
+   set on the path is held out as it is kept (:func:`~.joint.hold_out`).
 
 Every simulation goes through one injectable simulator (``simulate``, default
 :func:`~.design.sweep_simulate`: LAMMPS through :func:`lammps_triax.workflows.sweep.run_specs`);
@@ -119,7 +119,10 @@ class Study:
         self.ranking: Optional[RankingResult] = None
         self.selection: Optional[SelectionResult] = None   # further mechanisms the residual asks for (EBIC)
         self.calibration: Optional[dict] = None          # the selected set's (the model held out)
-        self.path: list[dict] = []                       # every set on the forward path, calibrated and held out
+        self.path: list[dict] = []                       # every set on the path, calibrated and held out
+        self.rejected: list[dict] = []                   # sets calibrated but not better than the previous one
+        self.ranked_signatures: dict[str, pd.Series] = {}   # the candidates the ranking used, and its noise covariance
+        self.rank_cov: Optional[np.ndarray] = None
         self.gain: Optional[dict] = None
         self.res: Optional[dict] = None
         self.failures: list[str] = []
@@ -171,10 +174,11 @@ class Study:
         seeds = self.seeds_of(purpose, t.id)
         return SeedMeanError.from_curves(seeds, self.table.curves(purpose, t.id, seeds), t.lab.curve, t.kind)
 
-    def sigma_d(self, t: PlannedTest, name: str) -> float:
-        """:func:`~.noise.sigma_d` of feature ``name`` of test t (its baseline seeds)."""
+    def sigma_d(self, t: PlannedTest, name: str, n_seeds: Optional[int] = None) -> float:
+        """:func:`~.noise.sigma_d` of feature ``name`` of test t, for a mean over ``n_seeds`` (default:
+        its baseline seeds)."""
         o = self.options
-        return sigma_d(self.noise, t.id, name, len(self.seeds_of("base", t.id)), o.measured_scatter,
+        return sigma_d(self.noise, t.id, name, n_seeds or len(self.seeds_of("base", t.id)), o.measured_scatter,
                        o.lab_noise_rel, o.lab_noise_abs, o.lab_noise_kPa)
 
     def discrepancies(self) -> pd.DataFrame:
@@ -320,9 +324,9 @@ class Study:
             self.excluded, self.d = {}, d
         cov = noise_covariance(list(self.d.index), self.tests, self.sig_density, self.density_nuisance)
         self.ranking = ranker(self.d, sigs, cov=cov, alpha=self.options.alpha)
-        # which further candidates the residual is worth, by the extended BIC, and which cannot be
-        # told apart: the sets on its forward path are calibrated jointly (joint.py), the selected
-        # one is the model
+        self.ranked_signatures, self.rank_cov = sigs, cov     # the residual steps of joint.calibrate_path
+        # the preview: which further candidates the baseline's discrepancy is worth by the extended
+        # BIC, linearised at the baseline (the model's set comes from the re-ranked residuals)
         self.selection = forward_select(self.d, sigs, cov=cov, start=(self.ranking.winner,)) \
             if self.ranking.winner in sigs else None
         return self.ranking
@@ -356,8 +360,9 @@ class Study:
         held = [t for t in self.tests if t.role == "held-out"]
         if not held:
             raise SpecError("no held-out tests: give fewer calibration tests")
-        self.simulate(self.requests(spec, "after", held, o.seeds))
-        hg = held_out_gain([HeldOutTest(t.id, self.seed_mean_error("base", t), self.seed_mean_error("after", t))
+        after = self.path[-1]["held_out_purpose"] if self.path else "after"   # the path ran them already
+        self.simulate([r for r in self.requests(spec, after, held, o.seeds) if not self.table.has(after, r.test.id, r.seed)])
+        hg = held_out_gain([HeldOutTest(t.id, self.seed_mean_error("base", t), self.seed_mean_error(after, t))
                             for t in held])
         per = {}
         for t in held:
@@ -365,7 +370,7 @@ class Study:
             per[t.id] = {"kind": t.kind, "p0_kPa": t.p0_kPa, "rd": t.rd,
                          **{k: v[k] for k in ("error_before", "error_before_se", "error_after", "error_after_se",
                                               "gain", "gain_sd", "weight", "paired", "seeds_before", "seeds_after")},
-                         "errors_before_seeds": self.errors("base", t), "errors_after_seeds": self.errors("after", t)}
+                         "errors_before_seeds": self.errors("base", t), "errors_after_seeds": self.errors(after, t)}
         self.gain = {"held_out_tests": [t.id for t in held], "per_test": per,
                      "error_before": float(np.mean([v["error_before"] for v in per.values()])),
                      "error_before_se": math.sqrt(np.nansum([v["error_before_se"] ** 2 for v in per.values()])) / len(per),
@@ -408,7 +413,6 @@ def _run_study(measured, baseline, out, options: Options, ranker, log, simulate)
     if r.winner is not None:
         study.calibrate_path()
         g = study.held_out()
-        joint.hold_out_path(study)
         gg = g["gain"]
         log(f"  held-out error {g['error_before']:.4f} -> {g['error_after']:.4f}, gain {100 * gg['mean']:.0f} % "
             f"(95 % {100 * gg['lower95']:.0f} … {100 * gg['upper95']:.0f} %; unweighted {100 * gg['unweighted']:.0f} %)")
