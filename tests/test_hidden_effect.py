@@ -87,7 +87,7 @@ def definitions() -> list[TestDef]:
 def options(figures: bool) -> Options:
     return Options(seeds=(1, 2, 3, 4), signature_seeds=(1,), calibration_seeds=(1, 2), matching_seeds=(1, 2),
                    max_strain=EPS, mu_grid=GRID, calibrate=[d.id for d in definitions() if d.p0_kPa == P0S[0]],
-                   maxiter=5, measured_scatter=1 / math.sqrt(SPECIMENS), figures=figures,
+                   maxiter=5, calibration_budget=8, measured_scatter=1 / math.sqrt(SPECIMENS), figures=figures,
                    lab_noise_kPa=NOISE.q_kPa)
 
 

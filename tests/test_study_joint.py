@@ -28,10 +28,6 @@ from test_study_fake import BASE, DEFS, DRAWS, MIN_GAIN, TOLERANCE, draw, option
 
 HIDDEN = ("interparticle_friction", "contact_stiffness")
 PNAME = {m: DRAWS[m][0] for m in HIDDEN}
-#: the joint fit's tolerance: the single-mechanism ones, μ's widened from 5 to 8 %: the fake's
-#: curve-error objective is biased in μ (the single hidden-friction case fits +4.6 %), and two
-#: parameters share 12 evaluations
-JOINT_TOLERANCE = {**TOLERANCE, "interparticle_friction": 0.08}
 
 
 def hidden_data(folder, seed: int = 4200):
@@ -64,9 +60,9 @@ def test_two_hidden_mechanisms_are_selected_and_calibrated_jointly(two):
     assert not verdict_set(res, set(HIDDEN), MIN_GAIN), verdict_set(res, set(HIDDEN), MIN_GAIN)
     cal = res["calibration"]
     assert set(cal["mechanisms"]) == set(HIDDEN) and set(cal["parameters"]) == set(PNAME.values())
-    assert cal["method"] == "scipy.optimize.minimize(method='Nelder-Mead')" and not cal["kept_baseline"]
+    assert cal["method"].startswith("gp_calibration.calibrate") and not cal["kept_baseline"]   # the default
     err = off_by(cal["fitted"], values)
-    assert all(abs(err[m]) <= JOINT_TOLERANCE[m] for m in HIDDEN), (values, cal["fitted"], err)
+    assert all(abs(err[m]) <= TOLERANCE[m] for m in HIDDEN), (values, cal["fitted"], err)
     assert cal["objective_after"] < cal["objective_before"]
     # the model held out is the calibrated set: both fields in the "after" runs
     spec = study.table.rows(study.path[-1]["held_out_purpose"])[0].spec.material
@@ -75,7 +71,7 @@ def test_two_hidden_mechanisms_are_selected_and_calibrated_jointly(two):
     assert [m["name"] for m in mechs] == res["ranking"]["selection"]["selected"]
     for m in mechs:
         for pname, p in m["parameters"].items():
-            assert p["value"] == cal["fitted"][pname] and p["interval"] is None
+            assert p["value"] == cal["fitted"][pname] and p["interval"][0] <= p["value"] <= p["interval"][1]
             assert not p["on_bound"] and p["plausible"] and not p["outside_plausible"]
         assert m["not_separable_from"] == []
 

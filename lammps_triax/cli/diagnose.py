@@ -23,6 +23,7 @@ def _diagnose(args) -> int:
                    p_ref=args.p_ref * 1e3 if args.p_ref else None, measured_scatter=args.measured_scatter,
                    lab_noise_kPa=args.lab_noise_kPa, liquefied_fraction=args.liquefied_fraction,
                    calibration=args.calibration, calibration_budget=args.calibration_budget,
+                   max_mechanisms=args.max_mechanisms,
                    runs_dir=str(args.runs_dir) if args.runs_dir else None, figures=not args.no_figures)
     res = diagnose(args.measured_dir, args.baseline, args.out, opts)
     g = res["gain"]
@@ -73,6 +74,8 @@ def register(sub) -> None:
                         "(lammps_triax/discrepancy/gp_calibration.py), --calibration-budget evaluations")
     d.add_argument("--calibration-budget", type=int, default=default("calibration_budget"),
                    help="evaluations of --calibration gp (default 10 per fitted parameter)")
+    d.add_argument("--max-mechanisms", type=int, default=default("max_mechanisms"),
+                   help="the most mechanisms the re-ranked residuals may add up to (default 3; 1: the named cause alone)")
     d.add_argument("--lab-noise-kPa", type=float, default=default("lab_noise_kPa"),
                    help="absolute resolution of the measured stresses, kPa (noise floor; default 1)")
     d.add_argument("--liquefied-fraction", type=float, default=default("liquefied_fraction"),

@@ -141,6 +141,8 @@ def validate_options(measured, baseline, out, options) -> list:
         raise SpecError(f"--lab-noise-kPa {options.lab_noise_kPa!r}: give a stress resolution >= 0 in kPa")
     if options.calibration not in ("bounded", "gp"):
         raise SpecError(f"--calibration {options.calibration!r}: use 'bounded' or 'gp'")
+    if not (isinstance(options.max_mechanisms, int) and options.max_mechanisms >= 1):
+        raise SpecError(f"--max-mechanisms {options.max_mechanisms!r}: give at least 1")
     if options.calibration_budget is not None and not (isinstance(options.calibration_budget, int)
                                                        and options.calibration_budget >= 2):
         raise SpecError(f"--calibration-budget {options.calibration_budget!r}: give at least 2 evaluations")

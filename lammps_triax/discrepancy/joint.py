@@ -29,7 +29,8 @@ set), and the candidate the extended BIC adds is added: so a residual that the s
 signatures explain (a calibration the linear estimate could not reach) adds nothing, while one
 that needs a new signature adds it.  The larger set is calibrated jointly, starting from the
 previous set's fitted values, and kept only if its calibration error beats the previous set's
-(never worse than the start, applied to each step); then held out; and so on, up to
+by twice the noise of that difference (:func:`objective_noise`: never worse than the start,
+applied to each step, and not better by chance); then held out; and so on, up to
 ``max_mechanisms``.  Every set on the path is calibrated and held out; the other combinations
 each residual step tried are reported with their χ² and EBIC only: calibrating every tried
 combination costs a full calibration (``maxiter`` batches of runs) each, M − j of them at step j,
@@ -56,7 +57,7 @@ from lammps_triax.model.specs import RunSpec
 from lammps_triax.model.validation import SpecError
 
 NOT_ON_PATH = "not calibrated: not on the forward path"
-REJECTED = "calibrated, not kept: its calibration error did not beat the previous set's"
+REJECTED = "calibrated, not kept: its calibration error did not beat the previous set's by twice its noise"
 
 
 def _params(names: Sequence[str]) -> list[tuple[str, Parameter]]:
@@ -249,13 +250,31 @@ def residual_selection(study, entry: dict):
                           max_mechanisms=len(names) + 1)
 
 
-def calibrate_path(study, max_mechanisms: int = 3) -> list[dict]:
+def objective_noise(study, a: dict, b: dict) -> float:
+    """The noise of the difference of two calibrations' objectives f (mean curve error over the
+    calibration tests at each one's best point): √(se_a² + se_b²), se = √(Σ_t se_t²) / n_t with
+    se_t the jackknife se over the calibration seeds of test t's seed-mean error.  A larger set
+    must beat the smaller one's f by twice this: the best of many noisy evaluations is lower than
+    its point's true error, more so the more points a search tries, so a bare "lower" would keep
+    any mechanism whose calibration merely drew a lucky specimen."""
+    o = study.options
+    cal = [t for t in study.tests if t.role == "calibration"]
+
+    def se(c: dict) -> float:
+        tag = "base" if c.get("kept_baseline") else c["best_tag"]
+        return math.sqrt(float(np.nansum([study.error(tag, t, o.calibration_seeds)[1] ** 2 for t in cal]))) / len(cal)
+    return math.hypot(se(a), se(b))
+
+
+def calibrate_path(study, max_mechanisms: Optional[int] = None) -> list[dict]:
     """The path of re-ranked residuals (module docstring): {winner} calibrated (purposes ``cal0``...)
     and held out (``after``), then each set the residual asks for (``joint{j}-cal0``...,
     ``joint{j}-after``).  ``study.path``: one entry per kept set {mechanisms, calibration,
-    held_out_purpose, held_out_error, held_out_error_se, held_out_gain, residual}; a set whose
+    held_out_purpose, held_out_error, held_out_error_se, held_out_gain, residual}, up to
+    ``max_mechanisms`` (default ``Options.max_mechanisms``); a set whose
     calibration did not beat the previous one is kept in ``study.rejected``; the last kept set
     is ``study.calibration``, the model."""
+    max_mechanisms = max_mechanisms or study.options.max_mechanisms
     names: tuple[str, ...] = (study.ranking.winner,)
     du: Optional[dict] = None
     start_values: Optional[dict] = None
@@ -263,8 +282,10 @@ def calibrate_path(study, max_mechanisms: int = 3) -> list[dict]:
     while True:
         j = len(study.path)
         cal = calibrate(study, names, du, "cal" if j == 0 else f"joint{j}-cal", start_values)
-        if j and not cal["objective_after"] < study.path[-1]["calibration"]["objective_after"]:
-            study.rejected.append({"mechanisms": list(names), "calibration": cal, "reason": REJECTED})
+        prev = study.path[-1]["calibration"] if j else None
+        if prev is not None and not cal["objective_after"] < prev["objective_after"] - 2 * objective_noise(study, prev, cal):
+            study.rejected.append({"mechanisms": list(names), "calibration": cal, "reason": REJECTED,
+                                   "noise": objective_noise(study, prev, cal)})
             study.log(f"  {' + '.join(names)}: {REJECTED}")
             break
         entry = {"mechanisms": list(names), "calibration": cal, "residual": None}

@@ -40,8 +40,9 @@ class Options:
     p_ref: Optional[float] = None              # Pa, Hertz switch-on pressure (default: geometric mean of the p′0)
     alpha: float = 0.05
     maxiter: int = 10                          # optimiser evaluations (Nelder-Mead: per fitted parameter)
-    calibration: Calibration = "bounded"      # gp: the GP surrogate (gp_calibration.py); bounded: scipy's search
+    calibration: Calibration = "gp"           # gp: the GP surrogate (gp_calibration.py; it models the noise); bounded: scipy
     calibration_budget: Optional[int] = None   # evaluations of the GP calibration (default 10 per parameter)
+    max_mechanisms: int = 3                    # the largest set the re-ranked residuals may build (joint.py)
     jobs: int = 2
     scheduler: Optional[str] = None            # a Dask scheduler or cluster spec (lammps_triax.workflows.executor)
     lab_noise_rel: float = 0.01                # measurement noise of lab features (relative, stresses and moduli)
