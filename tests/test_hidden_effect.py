@@ -1,17 +1,20 @@
-"""Tests that hide an effect: synthetic "measured" data from the simulator with ONE mechanism
-switched on at a parameter drawn inside the test; the diagnosis, given the baseline without
-it, must name that mechanism and gain at least half of the held-out curve error back.
+"""Tests that hide an effect: synthetic "measured" data from the simulator with one mechanism
+(or two) switched on at parameters drawn inside the test; the diagnosis, given the baseline
+without it, must name that mechanism (keep both) and gain at least half of the held-out curve
+error back.
 
-Set-up (small, to fit CI): 200 spheres, periodic cell, drained to 4 % at 0.5 /s, two
-pressures (50 and 400 kPa) × two densities (μ_prep 0.03 and 0.2).  A measured test is the
-mean curve of three specimens (a lab specimen holds far more grains than a DEM sample; the
-pipeline is told this ratio of scatters, not the mechanism) plus measurement noise, with its
-relative density against the generating model's own limit void ratios.  The pipeline
-matches by relative density against the baseline's limits, uses four seeds, ranks six
-candidates, calibrates on the 50 kPa tests and measures the gain on the 400 kPa tests.
+Set-up (small, to fit CI): 200 spheres, periodic cell, the suite's fast isotropic compression,
+drained to 4 % at 0.5 /s, two pressures (50 and 400 kPa) × two densities (μ_prep 0.03 and
+0.2).  A measured test is the mean curve of three specimens (a lab specimen holds far more
+grains than a DEM sample; the pipeline is told this ratio of scatters, not the mechanism) plus
+measurement noise, with its relative density against the generating model's own limit void
+ratios.  The pipeline matches by relative density against the baseline's limits, uses four
+seeds, ranks five candidates, calibrates (GP, 8 evaluations) on the 50 kPa tests, re-ranks the
+residual of the calibrated model (two mechanisms at most) and measures the gain on the 400 kPa
+tests.
 
-CI runs three hidden mechanisms and the no-effect control (``-m 'not slow'``); the other
-mechanisms run in the slow suite (``-m slow``).  A pipeline that always names the same
+CI runs four hidden mechanisms, one pair and the no-effect control (``-m 'not slow'``); the
+other mechanisms run in the slow suite (``-m slow``).  A pipeline that always names the same
 mechanism must fail these checks (``test_constant_answer_is_rejected``).
 """
 from __future__ import annotations
@@ -57,11 +60,10 @@ DRAWS = {"interparticle_friction": (("mu", 0.50, 0.62, False),),
 #: two mechanisms hidden at once (each drawn from its DRAWS range): the lab's two gaps, stiffness
 #: and strength
 PAIRS = {"contact_stiffness+interparticle_friction": ("contact_stiffness", "interparticle_friction")}
-#: in CI: three mechanisms whose held-out gain was measured at 0.78, 0.72 and 0.68 (friction, Ec,
-#: Hertz–Mindlin); cohesion is named correctly but its gain stays near 0.2 — it changes the
-#: packings, so relative-density matching against the baseline's limits mis-matches the densities
-#: of the extended model (see the issue note) — and neither η alone nor a contact dashpot is
-#: detectable in a quasi-static test to 4 % strain
+#: in CI: the mechanisms the pipeline finds (gains measured in the issue note); cohesion is
+#: named but its gain stays near 0.2 — it changes the packings, so relative-density matching
+#: against the baseline's limits mis-matches the densities of the extended model (see the issue
+#: note) — and a contact dashpot is not detectable in a quasi-static test to 4 % strain
 CI = ("interparticle_friction", "contact_stiffness", "hertz_mindlin", "rolling_resistance")
 #: known limits, measured (kept visible as xfail rather than dropped)
 KNOWN = {"cohesion": "held-out gain 0.21: the extended model's packings are looser, and matching by relative "
@@ -72,6 +74,11 @@ KNOWN = {"cohesion": "held-out gain 0.21: the extended model's packings are loos
 SLOW = tuple(pytest.param(m, marks=pytest.mark.xfail(reason=KNOWN[m], strict=False)) if m in KNOWN else m
              for m in DRAWS if m not in CI)
 MIN_GAIN = 0.5
+#: the candidates: every runnable mechanism but the contact dashpot, which a quasi-static test
+#: cannot see (KNOWN) — its signature is seed noise, which the residual step can pick up by
+#: chance, and its calibration then tries ζ near 1, where the isotropic compression no longer
+#: converges (measured: 2 million steps of compression at ζ = 0.93 without reaching p′0)
+CANDIDATES = tuple(m for m in M.runnable() if m != "viscous_damping")
 #: the synthetic lab's measurement noise; the pipeline is told its stress resolution (lab_noise_kPa)
 NOISE = Noise(q_kPa=0.3, eps_v=1e-5)
 
@@ -87,7 +94,8 @@ def definitions() -> list[TestDef]:
 def options(figures: bool) -> Options:
     return Options(seeds=(1, 2, 3, 4), signature_seeds=(1,), calibration_seeds=(1, 2), matching_seeds=(1, 2),
                    max_strain=EPS, mu_grid=GRID, calibrate=[d.id for d in definitions() if d.p0_kPa == P0S[0]],
-                   maxiter=5, calibration_budget=8, measured_scatter=1 / math.sqrt(SPECIMENS), figures=figures,
+                   maxiter=5, calibration_budget=8, max_mechanisms=2, mechanisms=list(CANDIDATES),
+                   measured_scatter=1 / math.sqrt(SPECIMENS), figures=figures,
                    lab_noise_kPa=NOISE.q_kPa)
 
 
@@ -205,7 +213,8 @@ def test_cli_diagnose_reproduces_the_control(cases, tmp_path):
            "--signature-seeds", *map(str, o.signature_seeds), "--calibration-seeds", *map(str, o.calibration_seeds),
            "--max-strain", str(EPS), "--mu-grid", *map(str, GRID), "--mu-resolution", str(o.mu_resolution),
            "--measured-scatter", str(o.measured_scatter), "--lab-noise-kPa", str(o.lab_noise_kPa), "--calibrate", *o.calibrate, "--maxiter", str(o.maxiter),
-           "--matching-seeds", *map(str, o.matching_seeds), "--no-figures"]
+           "--matching-seeds", *map(str, o.matching_seeds), "--mechanisms", *CANDIDATES,
+           "--calibration-budget", str(o.calibration_budget), "--max-mechanisms", str(o.max_mechanisms), "--no-figures"]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     assert "cause: None" in out.stdout
