@@ -5,7 +5,7 @@
 #   kill $(cat STATE_DIR/*.pid)                      # stop them again (munged: STATE_DIR/munged.pid)
 # Measured: starts in a few seconds in the 2-core dev sandbox; `sinfo` then shows partition debug idle.
 set -euo pipefail
-state=${1:-/tmp/lammps_triax_slurm}
+state=$(realpath -m "${1:-runs/slurm_one_node}")   # default: under the project's runs/, absolute for slurm.conf
 mkdir -p "$state/state" "$state/spool"
 command -v slurmctld >/dev/null || { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq slurm-wlm munge; }
 host=$(hostname)

@@ -110,7 +110,7 @@ def write_figures(study, folder: Path) -> list[Path]:
         plt.close(fig)
         paths.append(folder / name)
 
-    after = study.path[-1]["held_out_purpose"] if study.path else "after"    # the model's held-out runs
+    after = study.after_purpose                                                # the model's held-out runs
     has_after = bool(study.table.rows(after))
     cal_tag = study.calibration["best_tag"] if study.calibration else None
     for t in study.tests:

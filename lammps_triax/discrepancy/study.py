@@ -346,6 +346,11 @@ class Study:
         study's model; :func:`~.joint.calibrate_path`)."""
         return joint.calibrate_path(self)
 
+    @property
+    def after_purpose(self) -> str:
+        """The run purpose of the model's held-out runs: the last set on the path's."""
+        return self.path[-1]["held_out_purpose"] if self.path else "after"
+
     def calibrated_spec(self, cal: dict) -> RunSpec:
         """The model after calibration ``cal``: its mechanisms at the fitted values, or the baseline
         where the calibration found nothing better than it."""
@@ -360,7 +365,7 @@ class Study:
         held = [t for t in self.tests if t.role == "held-out"]
         if not held:
             raise SpecError("no held-out tests: give fewer calibration tests")
-        after = self.path[-1]["held_out_purpose"] if self.path else "after"   # the path ran them already
+        after = self.after_purpose                                           # the path ran them already
         self.simulate([r for r in self.requests(spec, after, held, o.seeds) if not self.table.has(after, r.test.id, r.seed)])
         hg = held_out_gain([HeldOutTest(t.id, self.seed_mean_error("base", t), self.seed_mean_error(after, t))
                             for t in held])
@@ -372,10 +377,8 @@ class Study:
                                               "gain", "gain_sd", "weight", "paired", "seeds_before", "seeds_after")},
                          "errors_before_seeds": self.errors("base", t), "errors_after_seeds": self.errors(after, t)}
         self.gain = {"held_out_tests": [t.id for t in held], "per_test": per,
-                     "error_before": float(np.mean([v["error_before"] for v in per.values()])),
-                     "error_before_se": math.sqrt(np.nansum([v["error_before_se"] ** 2 for v in per.values()])) / len(per),
-                     "error_after": float(np.mean([v["error_after"] for v in per.values()])),
-                     "error_after_se": math.sqrt(np.nansum([v["error_after_se"] ** 2 for v in per.values()])) / len(per),
+                     **dict(zip(("error_before", "error_before_se"), joint.held_out_error(self, "base"))),
+                     **dict(zip(("error_after", "error_after_se"), joint.held_out_error(self, after))),
                      "gain": hg.summary(),
                      "definition": "curve error of the seed-mean curve, ± jackknife over seeds; gain: per-test gains "
                                    "1 - after/before, inverse-variance weighted, bootstrap interval over seeds "
