@@ -46,6 +46,9 @@ LAWS = {
     "linear Ec 20 GPa": {"Ec": 20e9},
     "Hertz, as stiff as the thesis at 200 kPa": {"normal_model": "hertz", "hertz_p_ref": 200e3},
     "Hertz, as stiff as Ec 2 GPa at 200 kPa": {"normal_model": "hertz", "hertz_p_ref": 200e3, "Ec": 2e9},
+    # the rough-contact extension (model.contact.contact_modulus): Ec (p′0/200 kPa)^m, the thesis's at 200 kPa
+    "rough contacts m = 0.5, as stiff as the thesis at 200 kPa": {"stiffness_exponent": 0.5, "stiffness_p_ref": 200e3},
+    "rough contacts m = 1, as stiff as the thesis at 200 kPa": {"stiffness_exponent": 1.0, "stiffness_p_ref": 200e3},
 }
 P0S_KPA = (50.0, 100.0, 200.0, 400.0)
 E01_STRAIN = 0.001
@@ -93,6 +96,13 @@ def main(argv=None) -> int:
                              "wall_s": round(time.perf_counter() - t0, 1)})
                 print(rows[-1], flush=True)
     df = pd.DataFrame(rows)
+    old = args.out / "runs.csv"
+    if old.exists():       # the rows of the laws not run now stay (each law's runs are independent)
+        kept = pd.read_csv(old)
+        kept = kept[~kept["law"].isin(args.laws)]
+        df = pd.concat([kept, df], ignore_index=True)
+        df["law"] = pd.Categorical(df["law"], [law for law in LAWS if law in set(df["law"])], ordered=True)
+        df = df.sort_values(["law", "seed", "p0_kPa"], kind="stable").astype({"law": str})
     args.out.mkdir(parents=True, exist_ok=True)
     df.to_csv(args.out / "runs.csv", index=False)
     fits = []

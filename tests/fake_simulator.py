@@ -51,7 +51,7 @@ def prepared_e(p0_kPa: float, mu_prep: float, seed: int) -> float:
 
 def shear_curve(spec, kind: str, eps_end: float, n: int = 161) -> pd.DataFrame:
     """The shear stage's rows (strains from 0) of the fake model for ``spec``."""
-    m, s = spec.material, spec.sample
+    m, s = spec.contact_material(), spec.sample    # (the rough-contact modulus at p′0, as the engine's)
     p0 = s.p0 / 1e3
     mu_prep = s.mu_prep if s.mu_prep is not None else m.friction
     z = _scatter(s.seed, p0, mu_prep)

@@ -78,7 +78,11 @@ MIN_GAIN = 0.5
 #: cannot see (KNOWN) — its signature is seed noise, which the residual step can pick up by
 #: chance, and its calibration then tries ζ near 1, where the isotropic compression no longer
 #: converges (measured: 2 million steps of compression at ζ = 0.93 without reaching p′0)
-CANDIDATES = tuple(m for m in M.runnable() if m != "viscous_damping")
+#: the candidates as measured on LAMMPS (the verdicts in KNOWN and the module docstring): the runnable
+#: ones but the contact dashpot and the rough-contact exponent, which came later; that one is
+#: tested on its own (tests/test_stiffness_exponent.py) and in the fake studies
+CANDIDATES = ("interparticle_friction", "rolling_resistance", "contact_stiffness", "hertz_mindlin", "cohesion")
+assert set(CANDIDATES) <= set(M.runnable())
 #: the synthetic lab's measurement noise; the pipeline is told its stress resolution (lab_noise_kPa)
 NOISE = Noise(q_kPa=0.3, eps_v=1e-5)
 

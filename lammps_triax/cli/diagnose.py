@@ -8,7 +8,7 @@ from pathlib import Path
 
 from lammps_triax.discrepancy.mechanisms import MECHANISMS, library_table, runnable
 from lammps_triax.discrepancy.options import Options, default
-from lammps_triax.discrepancy.study import diagnose
+from lammps_triax.discrepancy.study import diagnose, plan_study
 from lammps_triax.workflows.executor import add_scheduler_option
 
 
@@ -16,7 +16,7 @@ def _diagnose(args) -> int:
     opts = Options(tests=args.tests, calibrate=args.calibrate, seeds=tuple(args.seeds),
                    signature_seeds=tuple(args.signature_seeds) if args.signature_seeds else None,
                    calibration_seeds=tuple(args.calibration_seeds) if args.calibration_seeds else None,
-                   max_strain=args.max_strain, rate=args.rate, matching=args.matching, density=args.density,
+                   max_strain=args.max_strain, rate=args.rate, inertial_number=args.inertial_number, matching=args.matching, density=args.density,
                    mu_grid=tuple(args.mu_grid), mu_resolution=args.mu_resolution, limit_p_kPa=args.limit_p,
                    matching_seeds=tuple(args.matching_seeds) if args.matching_seeds else None,
                    mechanisms=args.mechanisms, maxiter=args.maxiter, jobs=args.jobs, scheduler=args.scheduler,
@@ -25,6 +25,10 @@ def _diagnose(args) -> int:
                    calibration=args.calibration, calibration_budget=args.calibration_budget,
                    max_mechanisms=args.max_mechanisms,
                    runs_dir=str(args.runs_dir) if args.runs_dir else None, figures=not args.no_figures)
+    if args.plan:
+        b = plan_study(args.measured_dir, args.baseline, args.out, opts)
+        print(b.table())
+        return 0
     res = diagnose(args.measured_dir, args.baseline, args.out, opts)
     g = res["gain"]
     gain = (f"{100 * g['mean']:.0f} % (95 % {100 * g['lower95']:.0f} … {100 * g['upper95']:.0f} %)"
@@ -52,6 +56,9 @@ def register(sub) -> None:
     d.add_argument("--seeds", nargs="*", type=int, default=list(default("seeds")))
     d.add_argument("--max-strain", type=float, default=default("max_strain"), help="shear no further than this (fraction)")
     d.add_argument("--rate", type=float, default=default("rate"), help="shearing strain rate (1/s; default: the program's)")
+    d.add_argument("--inertial-number", type=float, default=default("inertial_number"),
+                   help="shear every test at this inertial number at its p'0 instead of one rate "
+                        "(1e-3 is the checked one: lammps_triax/model/rates.py)")
     d.add_argument("--matching", choices=["relative_density", "void_ratio"], default=default("matching"))
     d.add_argument("--mechanisms", nargs="*", help=f"candidates (default: {' '.join(runnable())})")
     d.add_argument("--maxiter", type=int, default=default("maxiter"), help="optimiser evaluations (per fitted parameter for several)")
@@ -82,6 +89,9 @@ def register(sub) -> None:
                    help="p′ below this fraction of p′0 counts as liquefied, p′ ≈ 0 (noise floor; default 0.05)")
     d.add_argument("--runs-dir", type=Path, default=None, help="folder of the run folders (default OUT/runs)")
     d.add_argument("--no-figures", action="store_true")
+    d.add_argument("--plan", action="store_true",
+                   help="print the simulations the diagnosis will ask for, by purpose, and the estimated "
+                        "time (lammps_triax/discrepancy/budget.py); run nothing")
     d.set_defaults(func=_diagnose)
     m = sub.add_parser("mechanisms", help="list the candidate mechanisms of the diagnosis")
     m.add_argument("--json", action="store_true")

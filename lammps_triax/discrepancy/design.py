@@ -98,17 +98,21 @@ def shear_rate(base: RunSpec, kind: str, rate: Optional[float]) -> float:
     return st.rate if st is not None else 0.08
 
 
-def spec_for_test(base: RunSpec, t: PlannedTest, seed: int, rate: float, tag: str = "base") -> RunSpec:
+def spec_for_test(base: RunSpec, t: PlannedTest, seed: int, rate: float, tag: str = "base",
+                  inertial_number: Optional[float] = None) -> RunSpec:
     """The simulation of test t with the model of ``base``: prepared at p′0 with the matched
-    μ_prep, then sheared drained or undrained to t.eps_end."""
+    μ_prep, then sheared drained or undrained to t.eps_end at ``rate``, or, where
+    ``inertial_number`` is given, at the rate of that inertial number at the test's p′0
+    (:func:`~lammps_triax.model.rates.rate_for_inertial_number`: the same I at every pressure)."""
     comp, equi = prep_stages(base)
     shear_base = next((s for s in base.stages if s.kind == t.kind), None)
+    I = inertial_number
     if t.kind == "drained":
-        shear = dataclasses.replace(shear_base, rate=rate, inertial_number=None, eps_a_end=t.eps_end, cell_pressure=None) \
-            if shear_base is not None else Drained(rate=rate, eps_a_end=t.eps_end)
+        shear = dataclasses.replace(shear_base, rate=rate, inertial_number=I, eps_a_end=t.eps_end, cell_pressure=None) \
+            if shear_base is not None else Drained(rate=rate, inertial_number=I, eps_a_end=t.eps_end)
     else:
-        shear = dataclasses.replace(shear_base, rate=rate, inertial_number=None, eps_a_end=t.eps_end) \
-            if shear_base is not None else Undrained(rate=rate, eps_a_end=t.eps_end)
+        shear = dataclasses.replace(shear_base, rate=rate, inertial_number=I, eps_a_end=t.eps_end) \
+            if shear_base is not None else Undrained(rate=rate, inertial_number=I, eps_a_end=t.eps_end)
     return dataclasses.replace(
         base, name=f"{t.id}_{tag}_s{seed}", stages=(comp, equi, shear), compare_with=t.id,
         sample=dataclasses.replace(base.sample, p0=t.p0_kPa * 1e3, mu_prep=t.mu_by_seed.get(seed, t.mu_prep), seed=seed,

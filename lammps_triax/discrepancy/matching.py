@@ -165,7 +165,7 @@ def per_specimen_mu(tests: Sequence[PlannedTest], base: RunSpec, rates: dict, op
     jobs = []
     for t in tests:
         for seed in seeds:
-            spec = spec_for_test(base, t, seed, rates[t.kind])
+            spec = spec_for_test(base, t, seed, rates[t.kind], inertial_number=o.inertial_number)
             target = {"target_rd": t.rd} if o.matching == "relative_density" else {"target_e0": t.e0}
             spec = dataclasses.replace(spec, sample=dataclasses.replace(spec.sample, mu_prep=None, **target))
             jobs.append(Job(resolve_targets, (spec,), {"cache_dir": runs / "preparation", "settings": settings,

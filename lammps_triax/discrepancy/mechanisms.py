@@ -23,7 +23,7 @@ The ranking (:mod:`.ranking`) compares mechanisms through the signature of their
 parameter count; the calibration may fit more (``Mechanism.fit``).
 
 New physics needs the extensions of :class:`~lammps_triax.model.specs.Material` (``normal_model``,
-``hertz_p_ref``, ``surface_energy``, ``contact_damping``); their LAMMPS mapping and equations
+``hertz_p_ref``, ``surface_energy``, ``contact_damping``, ``stiffness_exponent``); their LAMMPS mapping and equations
 are in :mod:`lammps_triax.model.contact`.
 """
 from __future__ import annotations
@@ -192,6 +192,12 @@ def _hertz_on(spec: RunSpec, ctx: Context) -> dict:
     return {"normal_model": "hertz", "hertz_p_ref": ctx.p_ref}
 
 
+def _stiffness_ref(spec: RunSpec, ctx: Context) -> dict:
+    # the modulus stays Ec at the study's reference pressure: the exponent changes the pressure
+    # dependence only, so that its signature stays apart from contact_stiffness's
+    return {"stiffness_p_ref": ctx.p_ref}
+
+
 def apply_all(spec: RunSpec, mechs_values: Sequence[tuple[str, Mapping[str, float]]],
               ctx: Context = Context()) -> RunSpec:
     """``spec`` with several mechanisms on, applied in sequence: ``[(name, {parameter: value}), ...]``.
@@ -250,6 +256,19 @@ MECHANISMS: dict[str, Mechanism] = {m.name: m for m in (
                    plausible=(1e4, 2e6), source="a reference pressure within the range of the tests' p′0 "
                                             "(10-2000 kPa) keeps the matched Hertz contact near the linear one"),),
         new_physics=True, switch=_hertz_on),
+    Mechanism(
+        "stiffness_exponent",
+        "Rough contacts: the contact modulus follows the specimen's consolidation pressure, Ec (p′0/p_ref)^m, "
+        "i.e. kn ∝ Fn^m at the mean contact force (model.contact): the pressure exponent n of the small-strain "
+        "stiffness E ∝ p′^n rises beyond the linear contact's and Hertz's, with the stiffness at p_ref unchanged. "
+        "A mean field: the modulus is set by p′0 and kept during shear.",
+        (Parameter("m", "stiffness_exponent", "m", "", 0.0, 1.5, step=0.5, halfwidth=0.5, off=0.0,
+                   plausible=(0.0, 1.0),
+                   source="contact stiffness ∝ Fn^m: m = 1/3 for smooth Hertz spheres, m → 1 for rough surfaces "
+                          "with exponentially distributed asperity heights (Greenwood & Williamson 1966, Proc. R. "
+                          "Soc. A 295: 300-319); Yimsiri & Soga 2000, Géotechnique 50: 559-571"),),
+        new_physics=True, switch=_stiffness_ref,
+        note="the switch sets the reference pressure stiffness_p_ref to the study's (the geometric mean p′0)"),
     Mechanism(
         "viscous_damping",
         "Viscous dashpot in the normal contact (damping ratio ζ): dissipation that grows with the relative "

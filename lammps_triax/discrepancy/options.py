@@ -29,6 +29,7 @@ class Options:
     calibration_seeds: Optional[tuple[int, ...]] = None  # default: the first two seeds
     max_strain: float = 0.25                   # shear no further than this (fraction)
     rate: Optional[float] = None               # shearing strain rate (1/s); default: the program's
+    inertial_number: Optional[float] = None    # shear every test at this I at its p′0 instead (rates.VERIFIED_I = 1e-3 is checked)
     matching: Matching = "relative_density"
     mu_grid: tuple[float, ...] = (MU_DENSE, 0.05, 0.1, 0.2, 0.3, MU_LOOSE)
     matching_seeds: Optional[tuple[int, ...]] = None     # seeds of the density lookup (default: all seeds)
@@ -62,6 +63,11 @@ class Options:
         o.signature_seeds = tuple(self.signature_seeds or o.seeds[:2])
         o.calibration_seeds = tuple(self.calibration_seeds or o.seeds[:2])
         o.matching_seeds = tuple(self.matching_seeds or o.seeds)
+        if self.inertial_number is not None and not (0 < self.inertial_number <= 1e-2):
+            raise SpecError(f"inertial_number = {self.inertial_number:g} must be in (0, 0.01] "
+                            "(quasi-static shear; 1e-3 is the checked one, lammps_triax/model/rates.py)")
+        if self.inertial_number is not None and self.rate is not None:
+            raise SpecError("give rate or inertial_number, not both")
         o.mechanisms = list(self.mechanisms or runnable())
         for m in o.mechanisms:
             if not get(m).runnable:

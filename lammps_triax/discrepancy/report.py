@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from lammps_triax.discrepancy.budget import GROUPS, study_budget
 from lammps_triax.discrepancy.joint import combinations, mechanisms_summary, parameter_of
 from lammps_triax.discrepancy.mechanisms import get
 from lammps_triax.discrepancy.noise import chi2_shares
@@ -91,7 +92,24 @@ def diagnosis(study) -> dict:
         "failures": study.failures,
         "dropped": study.dropped,
         "timings_s": study.timings,
+        "simulations": study.simulations.record(),
+        "plan": study_budget(study).record(),
     })
+
+
+def _simulations_table(res: dict) -> str:
+    """What the study ran by purpose against what the plan allowed (budget.py)."""
+    sims, plan = res.get("simulations") or {}, (res.get("plan") or {}).get("counts", {})
+    lines = ["| purpose | requested | run | reused | failed | planned |", "|---|---|---|---|---|---|"]
+    for g in (*GROUPS, "total"):
+        c = sims.get(g, {})
+        if g == "total":
+            pl = (res.get("plan") or {}).get("simulations")
+        else:
+            pl = plan.get(g)
+        pl_s = "" if not pl else (f"{pl[0]}" if pl[0] == pl[1] else f"{pl[0]} – {pl[1]}")
+        lines.append(f"| {g} | {c.get('requested', 0)} | {c.get('run', 0)} | {c.get('reused', 0)} | {c.get('failed', 0)} | {pl_s} |")
+    return "\n".join(lines)
 
 
 # ============================================================================ figures and report
@@ -333,4 +351,5 @@ def write_report(study, res: dict, path: Path, figs: Sequence[Path]) -> None:
         L += ["", "## Failed runs", ""] + [f"- {f}" for f in res["failures"]]
     L += ["", "## Figures", ""] + [f"![{p.stem}](figures/{p.name})" for p in figs]
     L += ["", f"Time: " + ", ".join(f"{k} {v:.0f} s" for k, v in res["timings_s"].items())]
+    L += ["", "## Simulations", "", _simulations_table(res)]
     atomic_write_text(path, "\n".join(L) + "\n")

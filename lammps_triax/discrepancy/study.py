@@ -60,6 +60,7 @@ import numpy as np
 import pandas as pd
 
 from lammps_triax.discrepancy import discrepancies as D, joint
+from lammps_triax.discrepancy.budget import Counts, group_of, status_of
 from lammps_triax.discrepancy.checks import validate_options
 from lammps_triax.discrepancy.curves import curve_error, curve_features, model_error, rank_feature_names
 from lammps_triax.discrepancy.design import PlannedTest, Simulate, baseline_spec, plan_tests, shear_rate, spec_for_test, sweep_simulate
@@ -126,6 +127,7 @@ class Study:
         self.gain: Optional[dict] = None
         self.res: Optional[dict] = None
         self.failures: list[str] = []
+        self.simulations = Counts()                      # what the study ran, by purpose group (budget.py)
         # what the diagnosis left out, one line each in the report: measured rows that were not
         # numbers, tests whose baseline runs failed, features no signature could be computed for
         self.dropped: list[str] = [f"{lt.id}: data rows {', '.join(map(str, lt.meta['dropped_rows']))} of "
@@ -139,11 +141,21 @@ class Study:
     def by_id(self, test_id: str) -> PlannedTest:
         return next(t for t in self.tests if t.id == test_id)
 
+    def _counted(self, group: str) -> Simulate:
+        """The simulator, counting its runs under ``group`` (``self.simulations``)."""
+        def sim(specs, out, jobs):
+            res = self.simulator(specs, out, jobs)
+            for r in res:
+                self.simulations.add(group, status_of(r))
+            return res
+        return sim
+
     def simulate(self, requests: Sequence[RunRequest]) -> None:
         """Run the requests through the simulator; add the completed runs to the run table and a
         line per failed one to ``failures``."""
         res = self.simulator([r.spec for r in requests], self.runs_dir, self.options.jobs)
         for (purpose, t, seed, spec), r in zip(requests, res):
+            self.simulations.add(group_of(purpose), status_of(r))
             if not r.ok:
                 self.failures.append(f"{r.folder.name}: {(r.error or r.status).splitlines()[0]}")
                 continue
@@ -152,7 +164,11 @@ class Study:
                                curve_features(c, t.kind, t.eps_end)))
 
     def requests(self, spec: RunSpec, purpose: str, tests: Sequence[PlannedTest], seeds: Sequence[int]) -> list[RunRequest]:
-        return [RunRequest(purpose, t, s, spec_for_test(spec, t, s, self.rate[t.kind], purpose)) for t in tests for s in seeds]
+        return [RunRequest(purpose, t, s, self.spec_for_test(spec, t, s, purpose)) for t in tests for s in seeds]
+
+    def spec_for_test(self, spec: RunSpec, t: PlannedTest, seed: int, purpose: str) -> RunSpec:
+        """:func:`~.design.spec_for_test` at the study's shear rate (or inertial number)."""
+        return spec_for_test(spec, t, seed, self.rate[t.kind], purpose, inertial_number=self.options.inertial_number)
 
     def seeds_of(self, purpose: str, test_id: str, seeds: Optional[Sequence[int]] = None) -> list[int]:
         return self.table.seeds(purpose, test_id, seeds or self.options.seeds)
@@ -193,7 +209,7 @@ class Study:
         o = self.options
         p0s = sorted({t.p0_kPa for t in self.tests})
         self.lookups = density_lookups(self.base, p0s, o.mu_grid, o.matching_seeds, self.runs_dir / "matching", o.jobs,
-                                       o.limit_p_kPa, simulate=self.simulator)
+                                       o.limit_p_kPa, simulate=self._counted("matching"))
         self.tests = match_tests(self.tests, self.lookups, o.matching, o.mu_resolution)
         if o.density == "per_specimen":
             self.tests = per_specimen_mu(self.tests, self.base, self.rate, o, self.runs_dir, self.log)
@@ -247,7 +263,7 @@ class Study:
             requests += self.requests(spec, f"sig-{name}", self.tests, o.signature_seeds)
         for t in self.tests:          # the density nuisance: the same tests prepared a little looser (or denser)
             dt = dataclasses.replace(t, mu_prep=self._density_probe(t), mu_by_seed={})
-            requests += [RunRequest("sig-density", t, seed, spec_for_test(self.base, dt, seed, self.rate[t.kind], "sig-density"))
+            requests += [RunRequest("sig-density", t, seed, self.spec_for_test(self.base, dt, seed, "sig-density"))
                          for seed in o.signature_seeds]
         self.simulate(requests)
         self.sig = {}
@@ -428,6 +444,16 @@ def _run_study(measured, baseline, out, options: Options, ranker, log, simulate)
     write_report(study, res, out / "report.md", figs)
     study.res = res
     return study
+
+
+def plan_study(measured, baseline, out, options: Options = Options()):
+    """The :class:`~.budget.Budget` of a diagnosis, every input validated, nothing run."""
+    from lammps_triax.discrepancy.budget import study_budget
+    base, prog_seeds = baseline_spec(baseline)
+    if prog_seeds and options.seeds == Options().seeds:
+        options = dataclasses.replace(options, seeds=tuple(prog_seeds))
+    tests = validate_options(measured, baseline, out, options)
+    return study_budget(Study(tests, base, out, options, log=lambda *_: None))
 
 
 def diagnose(measured, baseline, out, options: Options = Options(), ranker=None, log=print,

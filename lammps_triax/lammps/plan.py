@@ -151,7 +151,7 @@ class WallPlan:
 def wall_plan(spec: RunSpec, classes: SizeClasses) -> Optional[WallPlan]:
     if spec.sample.boundary != "walls":
         return None
-    w, m = spec.sample.walls, spec.material
+    w, m = spec.sample.walls, spec.contact_material()
     for i, st in enumerate(spec.stages):
         if st.kind == "dss":
             raise SpecError(f"stages[{i}].kind = 'dss': simple shear tilts a periodic cell; use sample.boundary = "
@@ -191,7 +191,7 @@ def max_pressure(spec: RunSpec) -> float:
 
 
 def time_step(spec: RunSpec, classes: SizeClasses) -> tuple[float, float]:
-    m = spec.material
+    m = spec.contact_material()
     r = classes.radii
     m_min = m.density * 4.0 / 3.0 * math.pi * float(r.min()) ** 3
     kn_max = 2.0 * m.Ec * float(r.max()) / 2.0  # 2 Ec R_eff with r1 = r2 = r_max
@@ -211,7 +211,7 @@ def time_step(spec: RunSpec, classes: SizeClasses) -> tuple[float, float]:
 def build_plan(spec: RunSpec) -> RunPlan:
     """Derive everything a run needs; raises SpecError on anything that cannot run."""
     spec.check()  # specs built in Python get the same checks as programs
-    g, s, mat, num = spec.grading, spec.sample, spec.material, spec.numerics
+    g, s, mat, num = spec.grading, spec.sample, spec.contact_material(), spec.numerics
     if s.target_e0 is not None or s.target_rd is not None:
         if s.mu_prep is not None:
             raise SpecError("sample: give mu_prep or a target density (target_e0/target_rd), not both")

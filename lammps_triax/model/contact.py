@@ -46,6 +46,20 @@ in the baseline, whose ``pair_coeff`` lines are then unchanged):
   η_n0 = 2 ζ √(kn / m_eff) per type pair, i.e. a normal dashpot η_n = 2 ζ √(m_eff kn) of
   damping ratio ζ (kn the linear stiffness, for Hertz the matched one at p_ref),
   m_eff = m1 m2 / (m1 + m2); no tangential dashpot.
+* **Rough contacts: a modulus that follows the confining pressure** (``stiffness_exponent`` m > 0):
+  a specimen consolidated to p′0 runs with
+
+      Ec(p′0) = Ec (p′0 / p_ref)^m        (p_ref = ``stiffness_p_ref``)
+
+  in every stiffness above (kn, ks, kr, walls, the Hertz match, the time step).  The mean contact
+  force grows as p′0 at a given fabric, so this is the contact law kn ∝ Fn^m taken at the mean
+  force: m = 1/3 is the smooth Hertz sphere, m → 1 the rough surface whose asperity heights are
+  exponentially distributed (Greenwood & Williamson 1966, Proc. R. Soc. A 295: 300-319: real
+  contact area and stiffness proportional to the load); rough-surface micromechanics give a
+  small-strain exponent between 1/3 and 1/2 and above (Yimsiri & Soga 2000, Géotechnique 50:
+  559-571).  It is a mean field: the stiffness is set by p′0 and stays while p′ changes in
+  shear, unlike Hertz's per-contact stiffening.  m = 0 (the default) leaves the material as it
+  is, bit for bit.
 """
 from __future__ import annotations
 
@@ -196,6 +210,22 @@ def damping_coefficient(zeta: float, kn: float, m1: float, m2: float) -> float:
     """η_n0 of ``damping mass_velocity`` for damping ratio ζ: η_n0 = 2 ζ √(kn / m_eff)."""
     m_eff = m1 * m2 / (m1 + m2)
     return 2.0 * zeta * math.sqrt(kn / m_eff)
+
+
+def contact_modulus(material, p0: float) -> float:
+    """Ec(p′0) = Ec (p′0 / p_ref)^m of the rough-contact extension (module docstring); Ec where m = 0."""
+    m = material.stiffness_exponent
+    if m == 0:
+        return material.Ec
+    return material.Ec * (p0 / material.stiffness_p_ref) ** m
+
+
+def at_pressure(material, p0: float):
+    """The material with its contact modulus at p′0 (:func:`contact_modulus`) and the exponent
+    spent; the material itself (the same object) where the exponent is 0."""
+    if material.stiffness_exponent == 0:
+        return material
+    return dataclasses.replace(material, Ec=contact_modulus(material, p0), stiffness_exponent=0.0)
 
 
 def is_baseline(material) -> bool:

@@ -36,6 +36,9 @@ class Material:
     hertz_p_ref: float = 200e3     # Pa: pressure at which the Hertz contact is as stiff as the linear one
     surface_energy: float = 0.0    # J/m²: DMT adhesion, pull-off force 4π γ R_eff (needs normal_model 'hertz')
     contact_damping: float = 0.0   # viscous damping ratio ζ of the normal contact: η_n = 2 ζ √(m_eff kn)
+    # (omitted from the spec's dict at their defaults: the keys and records of every earlier run stay as they were)
+    stiffness_exponent: float = field(default=0.0, metadata={"omit_if_default": True})  # m: a specimen at p′0 runs with Ec (p′0/stiffness_p_ref)^m (rough contacts; contact.contact_modulus)
+    stiffness_p_ref: float = field(default=200e3, metadata={"omit_if_default": True})   # Pa: the p′0 at which the contact modulus is Ec
 
     def validate(self, prefix: str = "material") -> None:
         check_range(f"{prefix}.Ec", self.Ec, 1e5, 1e12, unit=" Pa", hint=UNIT_HINTS["Pa"])
@@ -48,6 +51,8 @@ class Material:
         check_range(f"{prefix}.hertz_p_ref", self.hertz_p_ref, P_MIN, P_MAX, unit=" Pa", hint=UNIT_HINTS["kPa"])
         check_range(f"{prefix}.surface_energy", self.surface_energy, 0, 1e4, unit=" J/m2")
         check_range(f"{prefix}.contact_damping", self.contact_damping, 0, 2)
+        check_range(f"{prefix}.stiffness_exponent", self.stiffness_exponent, 0, 1.5)
+        check_range(f"{prefix}.stiffness_p_ref", self.stiffness_p_ref, P_MIN, P_MAX, unit=" Pa", hint=UNIT_HINTS["kPa"])
         if self.surface_energy > 0 and self.normal_model != "hertz":
             raise SpecError(f"{prefix}.surface_energy = {self.surface_energy} needs normal_model = 'hertz' "
                             "(adhesion is the DMT model, Hertz contact plus a pull-off force)")
@@ -420,6 +425,12 @@ class RunSpec:
                 return st
             return dataclasses.replace(st, inertial_number=VERIFIED_I)
         return dataclasses.replace(self, stages=tuple(fast(st) for st in self.stages))
+
+    def contact_material(self) -> "Material":
+        """The material whose contact law this specimen runs with: ``material`` itself, or with
+        the rough-contact extension its modulus at the sample's p′0 (contact.at_pressure)."""
+        from lammps_triax.model.contact import at_pressure
+        return at_pressure(self.material, self.sample.p0)
 
     def stage_pressure(self, st) -> float:
         """The confining pressure p′ (Pa) a shear stage's inertial number refers to: a drained

@@ -233,7 +233,7 @@ def run_lammps_shear(spec: RunSpec, stage, restart: Path, folder: Path, remap: O
 
 
 def material_dict(spec: RunSpec) -> dict:
-    m = spec.material
+    m = spec.contact_material()
     return {"Ec": m.Ec, "nu_c": m.nu_c, "mu": m.friction, "beta": m.beta, "eta": m.eta, "rho": m.density}
 
 
@@ -243,7 +243,7 @@ def boundary_job(state: PackingState, spec: RunSpec) -> dict:
         return {"cell": [float(v) for v in state.cell]}
     w = spec.sample.walls
     return {"walls": {"lo": list(state.walls[0]), "hi": list(state.walls[1]), "mu": w.friction,
-                      "young": w.Ec if w.Ec is not None else spec.material.Ec}}
+                      "young": w.Ec if w.Ec is not None else spec.contact_material().Ec}}
 
 
 def yade_job(state: PackingState, spec: RunSpec, stage, every: int, name: str = "yade") -> dict:

@@ -1,0 +1,130 @@
+"""The study planner (lammps_triax/discrepancy/budget.py) against what a study runs, and the
+shear at one inertial number (Options.inertial_number).
+
+The simulations a (fake) study requests, counted as they go through its simulator, must equal
+the planner's formulas for the path the study took, and lie within the plan's range made before
+it ran; the planner's shear steps must equal the engine's own stage plan.
+"""
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fake_simulator import fake_run_specs, measured_tests
+from lammps_triax.discrepancy import budget as B
+from lammps_triax.discrepancy import mechanisms as M
+from lammps_triax.discrepancy.measured import load_measured
+from lammps_triax.discrepancy.options import Options
+from lammps_triax.discrepancy.study import Study, run_study
+from lammps_triax.discrepancy.synthetic import write_measured
+from lammps_triax.lammps.plan import build_plan
+from lammps_triax.model.rates import rate_for_inertial_number
+from lammps_triax.model.specs import Compress, Drained, Equilibrate, Output, RunSpec, Sample
+from lammps_triax.model.validation import SpecError
+
+ROOT = Path(__file__).resolve().parents[1]
+EPS = 0.04
+BASE = RunSpec(name="fake", sample=Sample(n=200), stages=(Compress(), Equilibrate(), Drained(rate=0.5, eps_a_end=EPS)),
+               output=Output(history_every=100))
+DEFS = [("SYN-dense-50", "drained", 50.0, 0.03, EPS), ("SYN-loose-50", "drained", 50.0, 0.2, EPS),
+        ("SYN-dense-400", "drained", 400.0, 0.03, EPS), ("SYN-U-200", "undrained", 200.0, 0.1, EPS)]
+CAL = ["SYN-dense-50", "SYN-loose-50"]
+
+
+def options(**kw) -> Options:
+    return Options(**{**dict(seeds=(1, 2, 3), max_strain=EPS, calibrate=CAL, figures=False, jobs=1,
+                             calibration_budget=4, max_mechanisms=2), **kw})
+
+
+@pytest.fixture(scope="module")
+def studies(tmp_path_factory):
+    """A study with a hidden friction (a path) and one without (no path), each with its plan made before it ran."""
+    root = tmp_path_factory.mktemp("budget")
+    out = {}
+    for key, hidden in (("friction", 0.45), ("none", None)):
+        rng = np.random.default_rng(4300 if hidden else 4301)
+        model = M.get("interparticle_friction").apply(BASE, {"mu": hidden}, M.Context()) if hidden else BASE
+        folder = write_measured(root / "m" / key, measured_tests(model, DEFS, rng))
+        plan = B.study_budget(Study(load_measured(folder), BASE, root / "o" / key, options()))
+        study = run_study(folder, BASE, root / "o" / key, options(), log=lambda *a: None, simulate=fake_run_specs)
+        out[key] = (plan, study)
+    return out
+
+
+@pytest.mark.parametrize("key", ["friction", "none"])
+def test_the_simulations_a_study_ran_are_the_planned_ones(studies, key):
+    plan, study = studies[key]
+    ran = study.simulations.record()
+    expected = B.path_counts(study)
+    assert (len(study.path) > 0) == (key == "friction")
+    for g in B.GROUPS:
+        assert ran[g]["requested"] == expected[g], (g, ran[g], expected[g])
+        lo, hi = plan.counts[g]
+        assert lo <= ran[g]["requested"] <= hi, (g, ran[g], plan.counts[g])
+    assert ran["total"]["failed"] == 0
+    assert ran["matching"]["requested"] > 0 and ran["signatures"]["requested"] > 0
+    res = study.res
+    assert res["simulations"] == ran and res["plan"]["counts"]["baseline"] == [12, 12]
+
+
+def test_the_friction_paths_counts_by_hand(studies):
+    """The hidden friction's path by hand: 4 tests × 3 seeds baseline; (6 candidates + the density
+    nuisance) × 4 tests × 2 signature seeds; the winner's calibration 4 evaluations × 2 tests × 2
+    seeds; its held-out runs 2 tests × 3 seeds (one set more where the residual step added one)."""
+    _, study = studies["friction"]
+    ran = study.simulations.record()
+    assert study.path[0]["mechanisms"] == ["interparticle_friction"]
+    assert ran["baseline"]["requested"] == 12
+    assert ran["signatures"]["requested"] == (len(study.options.mechanisms) + 1) * 4 * 2
+    extra = [len(c["calibration"]["parameters"]) for c in study.path[1:] + study.rejected]
+    assert ran["calibration"]["requested"] == 16 + sum(4 * 2 * 2 for _ in extra)
+    assert ran["held-out"]["requested"] == 6 * len(study.path)
+
+
+@pytest.mark.parametrize("p0", [50e3, 400e3])
+def test_shear_steps_are_the_engines_stage_plan(p0):
+    spec = RunSpec(name="x", sample=Sample(n=300, p0=p0, mu_prep=0.1),
+                   stages=(Compress(), Equilibrate(), Drained(inertial_number=1e-3, eps_a_end=0.05)))
+    plan = build_plan(spec)
+    a, b = B.COMPRESS_STEPS
+    assert B.run_steps(spec) == plan.stages[2].budget + round(a * 300 ** b) + B.EQUILIBRATE_STEPS
+    assert B.run_steps(spec, compression_reused=True) == plan.stages[2].budget + B.EQUILIBRATE_STEPS
+
+
+def test_inertial_number_sets_each_tests_rate(tmp_path):
+    folder = write_measured(tmp_path / "m", measured_tests(BASE, DEFS, np.random.default_rng(3)))
+    study = Study(load_measured(folder), BASE, tmp_path / "o", options(inertial_number=1e-3))
+    rates = {}
+    for t in study.tests:
+        spec = study.spec_for_test(BASE, t, 1, "base")
+        g = spec.grading
+        assert math.isclose(spec.stages[2].rate, rate_for_inertial_number(1e-3, g.d50_dem, spec.material.density, t.p0_kPa * 1e3))
+        rates[t.p0_kPa] = spec.stages[2].rate
+    assert math.isclose(rates[400.0] / rates[50.0], math.sqrt(8.0))
+    plain = Study(load_measured(folder), BASE, tmp_path / "o", options())
+    assert {plain.spec_for_test(BASE, t, 1, "base").stages[2].rate for t in plain.tests} == {0.5}
+    with pytest.raises(SpecError, match="inertial_number"):
+        options(inertial_number=0.5).resolved()
+    with pytest.raises(SpecError, match="not both"):
+        options(inertial_number=1e-3, rate=0.1).resolved()
+
+
+def test_cli_plan_prints_the_budget_and_runs_nothing(tmp_path):
+    folder = write_measured(tmp_path / "m", measured_tests(BASE, DEFS, np.random.default_rng(5)))
+    out = tmp_path / "out"
+    r = subprocess.run([sys.executable, "-m", "lammps_triax", "diagnose", str(folder), "--baseline",
+                        str(ROOT / "programs" / "diagnose" / "kfs_thesis.toml"), "--out", str(out),
+                        "--calibrate", *CAL, "--inertial-number", "1e-3", "--plan"],
+                       capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "| baseline | 12 |" in r.stdout and "Estimated wall time" in r.stdout
+    assert not (out / "runs").exists()
+    bad = subprocess.run([sys.executable, "-m", "lammps_triax", "diagnose", str(folder), "--baseline",
+                          str(ROOT / "programs" / "diagnose" / "kfs_thesis.toml"), "--out", str(out),
+                          "--inertial-number", "0.5", "--plan"], capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    assert bad.returncode != 0 and len(bad.stderr.strip().splitlines()) == 1 and "inertial_number" in bad.stderr
