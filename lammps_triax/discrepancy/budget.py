@@ -40,12 +40,14 @@ from lammps_triax.model.specs import RunSpec
 
 #: the purpose groups, in the order a study runs them
 GROUPS = ("matching", "baseline", "signatures", "calibration", "held-out")
-#: compression steps ≈ a n^b (fit to the sample-size study's compressions, 500-2000 spheres)
-COMPRESS_STEPS = (5.0e3, 0.37)
+#: compression steps ≈ a n^b (fit to the sample-size study's 27 compressions, 500-2000 spheres:
+#: b = -0.02, so none; they depend on the preparation friction instead, 28 k loose to 68 k dense)
+COMPRESS_STEPS = (41000.0, 0.0)
 #: steps of the re-equilibration (a servo stage, typically a few chunks)
 EQUILIBRATE_STEPS = 1000
-#: µs of wall time per particle-step, one run per core, two runs in parallel (2-core dev machine)
-US_PER_PARTICLE_STEP = 1.0
+#: µs of wall time per particle-step, one run per core, two runs in parallel (2-core dev machine;
+#: the sample-size study: 0.50 / 0.57 / 0.50 at 500 / 1000 / 2000 spheres, mean of 27 runs 0.52)
+US_PER_PARTICLE_STEP = 0.52
 #: where the three constants above come from
 SOURCE = "analysis/results/sample_size/summary.md"
 

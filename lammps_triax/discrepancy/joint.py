@@ -218,18 +218,24 @@ def hold_out(study, entry: dict, purpose: str) -> None:
     entry["held_out_gain"] = {k: g[k] for k in ("mean", "lower95", "upper95")}
 
 
+def model_runs(study, t, entry: Optional[dict] = None) -> tuple[str, tuple]:
+    """(purpose, seeds) of the runs of test t with the model of path entry ``entry`` (default the
+    last kept set): the calibration's best evaluation on calibration tests, the held-out runs on the
+    others, the baseline where there is no set or its calibration kept the baseline."""
+    o = study.options
+    entry = entry if entry is not None else (study.path[-1] if study.path else None)
+    if entry is None or entry["calibration"].get("kept_baseline"):
+        return "base", tuple(o.seeds)
+    if t.role == "calibration":
+        return entry["calibration"]["best_tag"], tuple(o.calibration_seeds)
+    return entry["held_out_purpose"], tuple(o.seeds)
+
+
 def residual_vector(study, entry: dict) -> pd.Series:
     """d′ of a calibrated set over the ranking's features (module docstring)."""
-    o = study.options
-    cal = entry["calibration"]
     vals = {}
     for t in study.tests:
-        if cal.get("kept_baseline"):
-            purpose, seeds = "base", o.seeds
-        elif t.role == "calibration":
-            purpose, seeds = cal["best_tag"], o.calibration_seeds
-        else:
-            purpose, seeds = entry["held_out_purpose"], o.seeds
+        purpose, seeds = model_runs(study, t, entry)
         ok = study.table.seeds(purpose, t.id, seeds)
         for name in rank_feature_names(t.kind, t.eps_end):
             sim = [study.table.features(purpose, t.id, s).get(name, np.nan) for s in ok]

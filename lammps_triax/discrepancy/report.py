@@ -13,6 +13,7 @@ from lammps_triax.discrepancy.budget import GROUPS, study_budget
 from lammps_triax.discrepancy.joint import combinations, mechanisms_summary, parameter_of
 from lammps_triax.discrepancy.mechanisms import get
 from lammps_triax.discrepancy.noise import chi2_shares
+from lammps_triax.discrepancy.targets import study_targets, targets_table
 from lammps_triax.io import atomic_output, atomic_write_text
 
 
@@ -93,6 +94,7 @@ def diagnosis(study) -> dict:
         "dropped": study.dropped,
         "timings_s": study.timings,
         "simulations": study.simulations.record(),
+        "targets": study_targets(study) if study.noise is not None else [],
         "plan": study_budget(study).record(),
     })
 
@@ -352,4 +354,9 @@ def write_report(study, res: dict, path: Path, figs: Sequence[Path]) -> None:
     L += ["", "## Figures", ""] + [f"![{p.stem}](figures/{p.name})" for p in figs]
     L += ["", f"Time: " + ", ".join(f"{k} {v:.0f} s" for k, v in res["timings_s"].items())]
     L += ["", "## Simulations", "", _simulations_table(res)]
+    if res.get("targets"):
+        missed = [x["name"] for x in res["targets"] if not x["met"]]
+        L += ["", "## Targets", "", targets_table(res["targets"]), "",
+              f"Met {sum(x['met'] for x in res['targets'])} of {len(res['targets'])}"
+              + (f"; missed: {', '.join(missed)}." if missed else ".")]
     atomic_write_text(path, "\n".join(L) + "\n")

@@ -1,0 +1,91 @@
+"""The targets of a diagnosis (lammps_triax/discrepancy/targets.py).
+
+The lab's stiffness exponents per density group must be those the database's own
+characterisation computed (../shared/kfsdb/stiffness_exponents.csv, by its characterize.py: other
+code); on a fake study with a hidden friction the targets must be the before/after of the runs
+the study ended with, and ``met`` must follow its tolerance.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from fake_simulator import fake_run_specs, measured_tests
+from lammps_triax.discrepancy import mechanisms as M
+from lammps_triax.discrepancy import targets as T
+from lammps_triax.discrepancy.curves import curve_features
+from lammps_triax.discrepancy.measured import load_measured
+from lammps_triax.discrepancy.options import Options
+from lammps_triax.discrepancy.study import run_study
+from lammps_triax.discrepancy.synthetic import write_measured
+from lammps_triax.model.specs import Compress, Drained, Equilibrate, Output, RunSpec, Sample
+
+KFSDB = Path(__file__).resolve().parents[2] / "shared" / "kfsdb"
+EPS = 0.25
+BASE = RunSpec(name="fake", sample=Sample(n=200), stages=(Compress(), Equilibrate(), Drained(rate=0.5, eps_a_end=EPS)),
+               output=Output(history_every=100))
+DEFS = [("SYN-dense-50", "drained", 50.0, 0.03, EPS), ("SYN-dense-200", "drained", 200.0, 0.03, EPS),
+        ("SYN-dense-400", "drained", 400.0, 0.03, EPS), ("SYN-loose-50", "drained", 50.0, 0.2, EPS),
+        ("SYN-loose-400", "drained", 400.0, 0.2, EPS), ("SYN-U-200", "undrained", 200.0, 0.3, 0.1)]
+
+
+@pytest.mark.skipif(not (KFSDB / "tests.csv").exists(), reason="needs ../shared/kfsdb")
+def test_lab_exponents_are_the_databases():
+    ref = pd.read_csv(KFSDB / "stiffness_exponents.csv")
+    ref = ref[ref["modulus"] == "E01"]
+    lab = {t.id: t for t in load_measured(KFSDB)}
+    checked = 0
+    for _, r in ref.iterrows():
+        g = r["group"].split()[0]
+        if g not in ("loose", "medium", "dense"):
+            continue
+        ts = [lab[i] for i in r["tests"].split()]
+        E = [curve_features(t.curve, "drained", 0.25)["E01_MPa"] for t in ts]
+        n, se = T._exponent([t.p0_kPa for t in ts], E)
+        assert abs(n - r["n"]) < 0.02, (g, n, r["n"])
+        assert {T._group(type("P", (), {"lab": t})) for t in ts} == {g}
+        checked += 1
+    assert checked == 3
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    root = tmp_path_factory.mktemp("targets")
+    rng = np.random.default_rng(4400)
+    model = M.get("interparticle_friction").apply(BASE, {"mu": 0.47}, M.Context())
+    folder = write_measured(root / "m", measured_tests(model, DEFS, rng))
+    lab = load_measured(folder)
+    for t in lab:        # the fake data carry no density groups: name them as the database does
+        t.meta["density_group"] = "dense (e0 < 0.78)" if "dense" in t.id else "loose (e0 > 0.93)" if "loose" in t.id else "none"
+    o = Options(seeds=(1, 2, 3), max_strain=EPS, calibrate=["SYN-dense-200", "SYN-loose-50"], figures=False, jobs=1,
+                calibration_budget=6, max_mechanisms=1)
+    return run_study(lab, BASE, root / "o", o, log=lambda *a: None, simulate=fake_run_specs)
+
+
+def test_targets_are_the_runs_the_study_ended_with(study):
+    tg = {x["name"]: x for x in study.res["targets"]}
+    assert study.path and study.path[0]["mechanisms"] == ["interparticle_friction"]
+    g = tg["held-out curve-error reduction"]
+    assert g["after"] == pytest.approx(study.res["gain"]["mean"])
+    assert g["met"] == (g["after"] >= T.MIN_GAIN and g["lower95"] > 0)
+    best = study.calibration["best_tag"]
+    for tid in ("SYN-dense-200", "SYN-loose-50"):
+        x = tg[f"peak friction angle {tid}"]
+        vals = [study.table.features(best, tid, s)["phi_peak_deg"] for s in study.options.calibration_seeds]
+        base = [study.table.features("base", tid, s)["phi_peak_deg"] for s in study.options.seeds]
+        assert x["after"] == pytest.approx(np.mean(vals)) and x["before"] == pytest.approx(np.mean(base))
+        assert abs(x["after"] - x["lab"]) < abs(x["before"] - x["lab"])       # the hidden friction is the cause
+        assert x["met"] == (abs(x["after"] - x["lab"]) <= T.PHI_TOL_DEG)
+        assert f"friction angle at the end of drained shear {tid} (25 %)" in tg
+    # only the dense group has three tests at two or more pressures
+    assert [k for k in tg if k.startswith("stiffness exponent")] == ["stiffness exponent n of E01, dense group"]
+    n = tg["stiffness exponent n of E01, dense group"]
+    assert n["tests"] == ["SYN-dense-50", "SYN-dense-200", "SYN-dense-400"]
+    p0 = [50.0, 200.0, 400.0]
+    E = [np.mean([study.table.features("base", tid, s)["E01_MPa"] for s in study.options.seeds]) for tid in n["tests"]]
+    assert n["before"] == pytest.approx(np.polyfit(np.log(p0), np.log(E), 1)[0], rel=1e-9)
+    assert n["met"] == (abs(n["after"] - n["lab"]) <= T.N_TOL)
+    assert "Targets" in (Path(study.out) / "report.md").read_text()
