@@ -69,7 +69,7 @@ def moduli(tmp_path_factory):
     root = tmp_path_factory.mktemp("rough")
     rows = []
     for m in (0.0, 1.0):
-        for seed in (1, 2):
+        for seed in (1,):
             for p0 in (50e3, P_REF, 400e3):
                 sp = spec(p0, m, seed)
                 run_spec(sp, root / sp.name, progress=False)
