@@ -5,13 +5,16 @@
 objects whose histories come from a closed-form model of a granular specimen:
 
 * preparation: e0 between the limit void ratios e_min(p′0), e_max(p′0), rising with μ_prep
-  (e0 = e_min + (e_max − e_min) (μ_prep/0.51)^0.6), plus a seeded specimen scatter;
+  (e0 = e_min + (e_max − e_min) (μ_prep/0.51)^0.6), plus a seeded specimen scatter; the shear's
+  density index is the relative density against the material's own limits;
 * drained shear: q = p′0 M(ε) ε / (ε + ε_r), a hyperbola whose strength M rises with the
   interparticle friction, the rolling resistance (η √(β/0.05)) and the density, whose stiffness E0 (ε_r = M p′0/E0)
   scales with Ec^0.7 and p′0^0.5 (Hertz: p′0^(1/3) more, matched at hertz_p_ref), with a peak
   that decays with strain; ε_v contracts over ε_r and then dilates at a rate rising with density;
 * undrained shear: the same q, with p′ = p′0 (1 − c ε/(ε + 0.01)) + q/3 (c falls with density);
-* cohesion (surface energy) adds strength at low pressure; the contact dashpot does nothing.
+* cohesion (surface energy) adds strength at low pressure and packs looser (``ADHESION_E``: both
+  limit void ratios rise, and a given μ_prep gives a lower relative density); the contact dashpot
+  does nothing.
 
 Each specimen (seed, p′0, μ_prep) has its own seeded scatter of e0, stiffness and strength,
 the same for every material (paired seeds, as the DEM specimens of one seed share a packing).
@@ -32,10 +35,17 @@ from lammps_triax.workflows.sweep import SweepResult
 MU_LOOSE = 0.51
 
 
-def limits(p0_kPa: float) -> tuple[float, float]:
-    """(e_min, e_max) of the fake material at p′0."""
+#: adhesion packs looser: e_min rises by ADHESION_E[0] and e_max by ADHESION_E[1] per J/m² of
+#: surface energy, and an intermediate preparation friction packs relatively looser too (the
+#: exponent of e0(μ_prep) falls as 1/(1 + ADHESION_E[2] γ)), so the extended model's relative
+#: density at a given μ_prep differs from the baseline's
+ADHESION_E = (0.001, 0.002, 0.02)
+
+
+def limits(p0_kPa: float, gamma: float = 0.0) -> tuple[float, float]:
+    """(e_min, e_max) of the fake material at p′0 (surface energy γ: looser)."""
     lp = math.log(p0_kPa / 100.0)
-    return 0.55 - 0.012 * lp, 0.78 - 0.02 * lp
+    return 0.55 - 0.012 * lp + ADHESION_E[0] * gamma, 0.78 - 0.02 * lp + ADHESION_E[1] * gamma
 
 
 def _scatter(seed: int, p0_kPa: float, mu_prep: float) -> np.ndarray:
@@ -43,9 +53,9 @@ def _scatter(seed: int, p0_kPa: float, mu_prep: float) -> np.ndarray:
     return np.random.default_rng(zlib.crc32(key)).standard_normal(4)
 
 
-def prepared_e(p0_kPa: float, mu_prep: float, seed: int) -> float:
-    e_min, e_max = limits(p0_kPa)
-    f = (max(mu_prep, 0.0) / MU_LOOSE) ** 0.6
+def prepared_e(p0_kPa: float, mu_prep: float, seed: int, gamma: float = 0.0) -> float:
+    e_min, e_max = limits(p0_kPa, gamma)
+    f = (max(mu_prep, 0.0) / MU_LOOSE) ** (0.6 / (1.0 + ADHESION_E[2] * gamma))
     return float(e_min + (e_max - e_min) * f + 0.003 * _scatter(seed, p0_kPa, mu_prep)[0])
 
 
@@ -55,8 +65,8 @@ def shear_curve(spec, kind: str, eps_end: float, n: int = 161) -> pd.DataFrame:
     p0 = s.p0 / 1e3
     mu_prep = s.mu_prep if s.mu_prep is not None else m.friction
     z = _scatter(s.seed, p0, mu_prep)
-    e0 = prepared_e(p0, mu_prep, s.seed)
-    e_min, e_max = limits(p0)
+    e0 = prepared_e(p0, mu_prep, s.seed, m.surface_energy)
+    e_min, e_max = limits(p0, m.surface_energy)    # the density index D: against the material's own limits
     D = (e_max - e0) / (e_max - e_min)
     rr = m.eta * math.sqrt(m.beta / 0.05)                   # rolling: the mobilised share grows with β
     Mcs = 0.75 + 0.9 * m.friction + 0.12 * rr
@@ -88,7 +98,7 @@ def history(spec) -> tuple[pd.DataFrame, float]:
     s = spec.sample
     p0 = s.p0 / 1e3
     mu_prep = s.mu_prep if s.mu_prep is not None else spec.material.friction
-    e0 = prepared_e(p0, mu_prep, s.seed)
+    e0 = prepared_e(p0, mu_prep, s.seed, spec.material.surface_energy)
     rows = []
     step = 0
     for k in range(5):                     # compress: the void ratio falls to e0
@@ -128,7 +138,7 @@ def measured_tests(model, defs, rng: np.random.Generator, specimens: int = 3, q_
     RD against its sand's limits) — :class:`~lammps_triax.discrepancy.synthetic.SyntheticTest` s."""
     import dataclasses
     from lammps_triax.discrepancy.synthetic import Noise, SyntheticTest, with_noise
-    e_min, e_max = limits(100.0)
+    e_min, e_max = limits(100.0, model.material.surface_energy)
     out = []
     for i, (tid, kind, p0, mu, eps) in enumerate(defs):
         cs, es = [], []

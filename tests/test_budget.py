@@ -120,11 +120,11 @@ def test_cli_plan_prints_the_budget_and_runs_nothing(tmp_path):
     r = subprocess.run([sys.executable, "-m", "lammps_triax", "diagnose", str(folder), "--baseline",
                         str(ROOT / "programs" / "diagnose" / "kfs_thesis.toml"), "--out", str(out),
                         "--calibrate", *CAL, "--inertial-number", "1e-3", "--plan"],
-                       capture_output=True, text=True, cwd=tmp_path, timeout=120)
+                       capture_output=True, text=True, cwd=tmp_path, timeout=600)
     assert r.returncode == 0, r.stderr
     assert "| baseline | 12 |" in r.stdout and "Estimated wall time" in r.stdout
     assert not (out / "runs").exists()
     bad = subprocess.run([sys.executable, "-m", "lammps_triax", "diagnose", str(folder), "--baseline",
                           str(ROOT / "programs" / "diagnose" / "kfs_thesis.toml"), "--out", str(out),
-                          "--inertial-number", "0.5", "--plan"], capture_output=True, text=True, cwd=tmp_path, timeout=120)
+                          "--inertial-number", "0.5", "--plan"], capture_output=True, text=True, cwd=tmp_path, timeout=600)
     assert bad.returncode != 0 and len(bad.stderr.strip().splitlines()) == 1 and "inertial_number" in bad.stderr

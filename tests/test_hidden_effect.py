@@ -95,10 +95,24 @@ def definitions() -> list[TestDef]:
     return out
 
 
-def options(figures: bool) -> Options:
+#: the residual step's largest set per case (default 2).  The hidden Ec's residual step proposes
+#: Hertz-Mindlin, whose joint calibration with Ec the noise guard rejects (measured: the path stays
+#: [Ec], gain 0.820 either way); those 32 stiff-contact runs were 5 of the CI's critical-path minutes,
+#: so in CI that case stops at its first set.  Hertz-Mindlin's case keeps the step (cohesion proposed
+#: and rejected), and the fake studies (test_study_joint.py) test the step itself.
+MAX_MECHANISMS = {"contact_stiffness": 1}
+
+
+#: the cases whose densities are re-matched under the extended model (Options.rematch): cohesion
+#: changes the packings (its KNOWN limit); the CI cases run as measured, without it
+REMATCH = {"cohesion"}
+
+
+def options(figures: bool, max_mechanisms: int = 2, rematch: bool = False) -> Options:
     return Options(seeds=(1, 2, 3, 4), signature_seeds=(1,), calibration_seeds=(1, 2), matching_seeds=(1, 2),
+                   rematch=rematch,
                    max_strain=EPS, mu_grid=GRID, calibrate=[d.id for d in definitions() if d.p0_kPa == P0S[0]],
-                   maxiter=5, calibration_budget=8, max_mechanisms=2, mechanisms=list(CANDIDATES),
+                   maxiter=5, calibration_budget=8, max_mechanisms=max_mechanisms, mechanisms=list(CANDIDATES),
                    measured_scatter=1 / math.sqrt(SPECIMENS), figures=figures,
                    lab_noise_kPa=NOISE.q_kPa)
 
@@ -141,7 +155,8 @@ class Cases:
         tests = generate(model, definitions(), self.root / "gen" / key, rate=RATE, rng=rng,
                          noise=NOISE, limit_mus=(GRID[0], GRID[-1]), jobs=2, runs_dir=runs)
         folder = write_measured(self.root / "measured" / key, tests)
-        opts = dataclasses.replace(options(figures=hidden == CI[0]), runs_dir=str(runs))
+        opts = dataclasses.replace(options(figures=hidden == CI[0], max_mechanisms=MAX_MECHANISMS.get(hidden, 2),
+                                           rematch=hidden in REMATCH), runs_dir=str(runs))
         study = run_study(folder, BASE, self.root / "out" / key, opts, log=lambda *a: None)
         res = study.res
         g = res["gain"]

@@ -23,7 +23,7 @@ def _diagnose(args) -> int:
                    p_ref=args.p_ref * 1e3 if args.p_ref else None, measured_scatter=args.measured_scatter,
                    lab_noise_kPa=args.lab_noise_kPa, liquefied_fraction=args.liquefied_fraction,
                    calibration=args.calibration, calibration_budget=args.calibration_budget,
-                   max_mechanisms=args.max_mechanisms,
+                   max_mechanisms=args.max_mechanisms, rematch=args.rematch,
                    runs_dir=str(args.runs_dir) if args.runs_dir else None, figures=not args.no_figures)
     if args.plan:
         b = plan_study(args.measured_dir, args.baseline, args.out, opts)
@@ -89,6 +89,9 @@ def register(sub) -> None:
                    help="p′ below this fraction of p′0 counts as liquefied, p′ ≈ 0 (noise floor; default 0.05)")
     d.add_argument("--runs-dir", type=Path, default=None, help="folder of the run folders (default OUT/runs)")
     d.add_argument("--no-figures", action="store_true")
+    d.add_argument("--rematch", action="store_true",
+                   help="re-match the densities under an extended model whose probe shifts the prepared relative "
+                        "density by more than 0.02 (its own limit void ratios and lookup: cohesion packs looser)")
     d.add_argument("--plan", action="store_true",
                    help="print the simulations the diagnosis will ask for, by purpose, and the estimated "
                         "time (lammps_triax/discrepancy/budget.py); run nothing")

@@ -4,7 +4,8 @@
 Simulations by purpose, as :mod:`.study` and :mod:`.joint` request them:
 
     matching     |p′0| × |μ grid| × |matching seeds| compressions, plus the two limit
-                 frictions × matching seeds at limit_p where that is not a test pressure
+                 frictions × matching seeds at limit_p where that is not a test pressure;
+                 as many again for every re-matching under an extended model (Options.rematch)
     baseline     tests × seeds
     signatures   (candidates + the density nuisance) × tests × signature seeds
     calibration  per mechanism set: evaluations × calibration tests × calibration seeds, with
@@ -230,7 +231,7 @@ def path_counts(study) -> dict:
     held = [t for t in study.tests if t.role == "held-out"]
     n_match = n_matching(o, study.tests)
     sets = [e["calibration"] for e in study.path] + [r["calibration"] for r in study.rejected]
-    return {"matching": n_match, "baseline": len(study.tests) * len(o.seeds),
+    return {"matching": n_match * (1 + study.rematch_lookups), "baseline": len(study.tests) * len(o.seeds),
             "signatures": (len(o.mechanisms) + 1) * len(study.tests) * len(o.signature_seeds),
             "calibration": sum(evaluations(o, len(c["parameters"])) for c in sets) * len(cal) * len(o.calibration_seeds),
             "held-out": len(study.path) * len(held) * len(o.seeds)}

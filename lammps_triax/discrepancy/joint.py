@@ -123,6 +123,10 @@ def calibrate(study, names: Sequence[str], delta_u: Optional[Mapping[str, float]
             blo, bhi = p.fit_bounds()
             lo_hi.append((max(a, blo), min(b, bhi)))
     evals: list[dict] = []
+    rematched = None
+    if study.changes_packing(names):     # prepared at the lab's RD of the extended model's own limits (its start values)
+        cal = study.rematched(spec_of(study, names, {k: start[k] for k in (p.name for p in params)}), cal)
+        rematched = {t.id: t.mu_prep for t in cal}
 
     def batch(points) -> list[float]:
         """Evaluate several points at once (their runs in one batch of the executor)."""
@@ -183,7 +187,8 @@ def calibrate(study, names: Sequence[str], delta_u: Optional[Mapping[str, float]
             "interval": {p.name: [p.from_fit(a), p.from_fit(b)] for p, (a, b) in zip(params, surrogate.interval)},
             "on_bound": {p.name: ob for p, ob in zip(params, surrogate.on_bound)},
             "fell_back_to_start": surrogate.fell_back_to_start, "notes": surrogate.notes},
-        "calibration_tests": [t.id for t in cal], "seeds": list(o.calibration_seeds), "evaluations": evals}
+        "calibration_tests": [t.id for t in cal], "seeds": list(o.calibration_seeds), "evaluations": evals,
+        "rematched_mu_prep": rematched}
     res["spec_material"] = dataclasses.asdict(calibrated_spec(study, res).material)
     study._timed("calibrate", t0)
     return res
@@ -208,8 +213,11 @@ def hold_out(study, entry: dict, purpose: str) -> None:
     """The held-out runs of a calibrated set (``purpose``), its held-out error and gain
     (:func:`~.gain.held_out_gain`, as the headline's)."""
     held = [t for t in study.tests if t.role == "held-out"]
-    study.simulate([r for r in study.requests(calibrated_spec(study, entry["calibration"]), purpose, held,
-                                              study.options.seeds)
+    spec = calibrated_spec(study, entry["calibration"])
+    if not entry["calibration"].get("kept_baseline") and study.changes_packing(entry["mechanisms"]):
+        held = study.rematched(spec, held)          # at the fitted values (Options.rematch)
+        entry["rematched_mu_prep"] = {t.id: t.mu_prep for t in held}
+    study.simulate([r for r in study.requests(spec, purpose, held, study.options.seeds)
                     if not study.table.has(purpose, r.test.id, r.seed)])
     entry["held_out_purpose"] = purpose
     entry["held_out_error"], entry["held_out_error_se"] = held_out_error(study, purpose)

@@ -37,6 +37,8 @@ class Options:
     density_step: float = 0.05                 # μ_prep step of the density signature (the matching nuisance)
     limit_p_kPa: Optional[float] = LIMIT_P_KPA  # pressure of the DEM limit void ratios (the study's); None: each p′0
     density: Density = "lookup"                # per_specimen: lammps_triax.workflows.preparation per seed
+    rematch: bool = False                      # re-match the densities under an extended model that changes the packings (study.py)
+    rematch_rd: float = 0.02                   # ... a mechanism whose probe shifts the prepared RD by more than this
     mechanisms: Optional[list[str]] = None     # candidates (default: every runnable one)
     p_ref: Optional[float] = None              # Pa, Hertz switch-on pressure (default: geometric mean of the p′0)
     alpha: float = 0.05

@@ -128,6 +128,7 @@ class Study:
         self.res: Optional[dict] = None
         self.failures: list[str] = []
         self.simulations = Counts()                      # what the study ran, by purpose group (budget.py)
+        self.rematch_lookups = 0                         # density lookups under extended models (Options.rematch)
         # what the diagnosis left out, one line each in the report: measured rows that were not
         # numbers, tests whose baseline runs failed, features no signature could be computed for
         self.dropped: list[str] = [f"{lt.id}: data rows {', '.join(map(str, lt.meta['dropped_rows']))} of "
@@ -280,6 +281,40 @@ class Study:
         self.density_signature()
         self._timed("signatures", t0)
         return self.sig
+
+    # ----------------------------------------------------------------- re-matching under an extended model
+    def packing_shift(self, name: str) -> float:
+        """Mean change of the prepared relative density that candidate ``name``'s probe makes
+        (paired seeds, its signature runs against the baseline's, in units of each test's
+        lookup e_max − e_min): a mechanism active during the compression (adhesion, a stiffer
+        or rolling-resistant contact) changes the packings as well as the shear."""
+        shifts = []
+        for t in self.tests:
+            lk = self.lookups.get(t.p0_kPa)
+            if lk is None:
+                continue
+            for s in self._paired_seeds(f"sig-{name}", t):
+                shifts.append((self.table.e_prep("base", t.id, s) - self.table.e_prep(f"sig-{name}", t.id, s))
+                              / (lk.e_max - lk.e_min))
+        return float(np.mean(shifts)) if shifts else 0.0
+
+    def changes_packing(self, names: Sequence[str]) -> bool:
+        """Whether the set ``names`` needs its densities re-matched (``Options.rematch``): one of
+        them shifts the prepared relative density by more than ``Options.rematch_rd``."""
+        o = self.options
+        return o.rematch and any(abs(self.packing_shift(n)) > o.rematch_rd for n in names)
+
+    def rematched(self, spec: RunSpec, tests: Sequence[PlannedTest]) -> list[PlannedTest]:
+        """``tests`` matched again under the model ``spec``: its own density lookups and limit
+        void ratios (:func:`~.matching.density_lookups`, runs counted as matching), so that an
+        extended model that packs looser or denser is prepared at the lab's relative density of
+        its own limits, as the baseline is."""
+        o = self.options
+        p0s = sorted({t.p0_kPa for t in self.tests})
+        lookups = density_lookups(spec, p0s, o.mu_grid, o.matching_seeds, self.runs_dir / "matching", o.jobs,
+                                  o.limit_p_kPa, simulate=self._counted("matching"))
+        self.rematch_lookups += 1
+        return match_tests(tests, lookups, o.matching, o.mu_resolution)
 
     def _density_probe(self, t: PlannedTest) -> float:
         step = self.options.density_step
