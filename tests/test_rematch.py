@@ -80,3 +80,5 @@ def test_rematch_lookups_are_counted(studies):
     s = studies[True]
     assert s.simulations.record()["matching"]["requested"] == B.path_counts(s)["matching"]
     assert B.path_counts(s)["matching"] == 3 * B.n_matching(s.options, s.tests)
+    lo, hi = B.study_budget(s).counts["matching"]                       # the plan's range covers it
+    assert lo == B.n_matching(s.options, s.tests) and hi >= 3 * lo

@@ -191,8 +191,10 @@ def study_budget(study, jobs: Optional[int] = None) -> Budget:
     n_match = n_matching(o, tests)
     a, e = COMPRESS_STEPS
     per_prep = n * (a * n ** e + EQUILIBRATE_STEPS)
-    b.counts["matching"] = [n_match, n_match]
-    b.particle_steps["matching"] = [n_match * per_prep] * 2
+    # re-matching (Options.rematch): at most two lookups per set, at its calibration's start and its fitted values
+    n_re = 2 * min(o.max_mechanisms, len(o.mechanisms)) * n_match if o.rematch else 0
+    b.counts["matching"] = [n_match, n_match + n_re]
+    b.particle_steps["matching"] = [n_match * per_prep, (n_match + n_re) * per_prep]
     nb = len(tests) * len(o.seeds)
     b.counts["baseline"] = [nb, nb]
     b.particle_steps["baseline"] = [ps(base, tests, o.seeds, "base")] * 2
