@@ -60,15 +60,15 @@ DRAWS = {"interparticle_friction": (("mu", 0.50, 0.62, False),),
 #: two mechanisms hidden at once (each drawn from its DRAWS range): the lab's two gaps, stiffness
 #: and strength
 PAIRS = {"contact_stiffness+interparticle_friction": ("contact_stiffness", "interparticle_friction")}
-#: in CI: the mechanisms the pipeline finds (gains measured in the issue note); cohesion is
-#: named but its gain stays near 0.2 — it changes the packings, so relative-density matching
-#: against the baseline's limits mis-matches the densities of the extended model (see the issue
-#: note) — and a contact dashpot is not detectable in a quasi-static test to 4 % strain
+#: in CI: the mechanisms the pipeline finds (gains measured in the issue note); a hidden cohesion
+#: is not named (KNOWN), and a contact dashpot is not detectable in a quasi-static test to 4 % strain
 CI = ("interparticle_friction", "contact_stiffness", "hertz_mindlin", "rolling_resistance")
 #: known limits, measured (kept visible as xfail rather than dropped)
-KNOWN = {"cohesion": "held-out gain 0.21: the extended model's packings are looser, and matching by relative "
-                     "density against the baseline's limits puts the held-out medium sample at mu_prep 0.16 "
-                     "instead of 0.2; needs re-matching under the extended model",
+KNOWN = {"cohesion": "named contact_stiffness (47 % explained, hertz_mindlin 39 %): cohesion is ranked by what it "
+                     "adds over the Hertz contact, so the Hertz part of the hidden DMT contact goes to the stiffness "
+                     "candidates; the path keeps Ec, held-out gain 0.34 [0.16, 0.54], and the re-matching is not "
+                     "reached (measured 2026-12-21; before the ranking over Hertz: named, gain 0.21, mis-matched "
+                     "densities)",
          "viscous_damping": "a contact dashpot (zeta 0.58) leaves a quasi-static test (I ~ 6e-4) as it is: chi2 18.8 "
                             "for 44 features, 'no significant discrepancy' (measured 2026-12-12)"}
 SLOW = tuple(pytest.param(m, marks=pytest.mark.xfail(reason=KNOWN[m], strict=False)) if m in KNOWN else m
