@@ -56,8 +56,7 @@ def spec(base, test: str, n: int, seed: int, eps_end: float, history_every: int)
                             # dense samples sheared to 25 % reach p' near 1 MPa (the thesis programs' guard)
                             numerics=dataclasses.replace(base.numerics, max_overlap=0.3))
     t = PlannedTest(id=test, kind="drained", p0_kPa=p0, e0=float("nan"), rd=float("nan"), eps_end=eps_end, mu_prep=mu)
-    s = spec_for_test(b, t, seed, rate=0.08, tag=f"n{n}").with_inertial_number(VERIFIED_I)
-    return s
+    return spec_for_test(b, t, seed, rate=0.08, tag=f"n{n}", inertial_number=VERIFIED_I)
 
 
 def main(argv=None) -> int:

@@ -3,7 +3,7 @@ shear at one inertial number (Options.inertial_number).
 
 The simulations a (fake) study requests, counted as they go through its simulator, must equal
 the planner's formulas for the path the study took, and lie within the plan's range made before
-it ran; the planner's shear steps must equal the engine's own stage plan.
+it ran; the shear steps at one inertial number are checked by hand.
 """
 from __future__ import annotations
 
@@ -87,13 +87,19 @@ def test_the_friction_paths_counts_by_hand(studies):
 
 
 @pytest.mark.parametrize("p0", [50e3, 400e3])
-def test_shear_steps_are_the_engines_stage_plan(p0):
+def test_shear_steps_at_one_inertial_number_by_hand(p0):
+    """At inertial number I the rate is I / (d50 √(ρ/p′0)), so the shear stage lasts
+    ε_end d50 √(ρ/p′0) / (I Δt) steps: the planner's count, and the engine's stage budget."""
+    I, eps = 1e-3, 0.05
     spec = RunSpec(name="x", sample=Sample(n=300, p0=p0, mu_prep=0.1),
-                   stages=(Compress(), Equilibrate(), Drained(inertial_number=1e-3, eps_a_end=0.05)))
+                   stages=(Compress(), Equilibrate(), Drained(inertial_number=I, eps_a_end=eps)))
     plan = build_plan(spec)
+    d50, rho = spec.grading.d50 * spec.grading.scale, spec.material.density
+    by_hand = round(eps * d50 * math.sqrt(rho / p0) / (I * plan.dt))
     a, b = B.COMPRESS_STEPS
-    assert B.run_steps(spec) == plan.stages[2].budget + round(a * 300 ** b) + B.EQUILIBRATE_STEPS
-    assert B.run_steps(spec, compression_reused=True) == plan.stages[2].budget + B.EQUILIBRATE_STEPS
+    assert plan.stages[2].budget == by_hand
+    assert B.run_steps(spec) == by_hand + round(a * 300 ** b) + B.EQUILIBRATE_STEPS
+    assert B.run_steps(spec, compression_reused=True) == by_hand + B.EQUILIBRATE_STEPS
 
 
 def test_inertial_number_sets_each_tests_rate(tmp_path):

@@ -13,10 +13,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from fake_simulator import fake_run_specs, measured_tests
+from fake_simulator import fake_run_specs, measured_tests, shear_curve
 from lammps_triax.discrepancy import mechanisms as M
 from lammps_triax.discrepancy import targets as T
 from lammps_triax.discrepancy.curves import curve_features
+from lammps_triax.discrepancy.joint import calibrated_spec
 from lammps_triax.discrepancy.measured import load_measured
 from lammps_triax.discrepancy.options import Options
 from lammps_triax.discrepancy.study import run_study
@@ -71,12 +72,17 @@ def test_targets_are_the_runs_the_study_ended_with(study):
     g = tg["held-out curve-error reduction"]
     assert g["after"] == pytest.approx(study.res["gain"]["mean"])
     assert g["met"] == (g["after"] >= T.MIN_GAIN and g["lower95"] > 0)
-    best = study.calibration["best_tag"]
+    fitted = calibrated_spec(study, study.calibration)
+    assert fitted.material.friction != BASE.material.friction
+    tests = {t.id: t for t in study.tests}
+
+    def phi_peak(model, tid, seeds):    # the fake's closed form, not the study's run table
+        return np.mean([curve_features(shear_curve(study.spec_for_test(model, tests[tid], s, "x"), "drained", EPS)[0],
+                                       "drained", EPS)["phi_peak_deg"] for s in seeds])
     for tid in ("SYN-dense-200", "SYN-loose-50"):
         x = tg[f"peak friction angle {tid}"]
-        vals = [study.table.features(best, tid, s)["phi_peak_deg"] for s in study.options.calibration_seeds]
-        base = [study.table.features("base", tid, s)["phi_peak_deg"] for s in study.options.seeds]
-        assert x["after"] == pytest.approx(np.mean(vals)) and x["before"] == pytest.approx(np.mean(base))
+        assert x["after"] == pytest.approx(phi_peak(fitted, tid, study.options.calibration_seeds))
+        assert x["before"] == pytest.approx(phi_peak(BASE, tid, study.options.seeds))
         assert abs(x["after"] - x["lab"]) < abs(x["before"] - x["lab"])       # the hidden friction is the cause
         assert x["met"] == (abs(x["after"] - x["lab"]) <= T.PHI_TOL_DEG)
         assert f"friction angle at the end of drained shear {tid} (25 %)" in tg

@@ -18,7 +18,7 @@ gives the range from none (no significant discrepancy) to ``max_mechanisms`` set
 the candidates with the most fitted parameters.
 
 Cost of one simulation (particle-steps, n × steps): the shear stage's exact length
-ε_end / (ε̇ Δt) (Δt of its spec, :func:`lammps_triax.lammps.plan.time_step`), plus the servo
+ε_end / (ε̇ Δt) (:func:`lammps_triax.lammps.plan.strain_stage_steps`, Δt of its spec), plus the servo
 stages', which no spec fixes: the compression's steps from a fit to measured runs,
 steps = a n^b (:data:`COMPRESS_STEPS`), and the re-equilibration's (:data:`EQUILIBRATE_STEPS`).
 Time: particle-steps × the measured wall time per particle-step of one run with two in parallel
@@ -32,12 +32,13 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass, field
 from functools import lru_cache
-from typing import Optional
+from typing import Optional, Sequence
 
 from lammps_triax.discrepancy.mechanisms import get
-from lammps_triax.lammps.plan import time_step
-from lammps_triax.model.psd import size_classes
+from lammps_triax.lammps.plan import spec_time_step, strain_stage_steps
 from lammps_triax.model.specs import RunSpec
+
+_dt = lru_cache(maxsize=64)(spec_time_step)   # the study asks for the Δt of a few specs many times
 
 #: the purpose groups, in the order a study runs them
 GROUPS = ("matching", "baseline", "signatures", "calibration", "held-out")
@@ -73,13 +74,6 @@ def evaluations(options, k: int) -> int:
     return int(options.maxiter if k == 1 else options.maxiter * k)
 
 
-@lru_cache(maxsize=64)
-def _dt(spec: RunSpec) -> float:
-    g = spec.grading
-    classes = size_classes(spec.sample.n, g.d50, g.Cu, g.scale, g.n_classes, g.basis)
-    return time_step(spec, classes)[0]
-
-
 def run_steps(spec: RunSpec, compression_reused: bool = False) -> int:
     """Estimated steps of one run of ``spec`` (module docstring): servo stages from the fits,
     strain-controlled ones exact; ``compression_reused``: stage 1 starts from a complete run's
@@ -94,7 +88,7 @@ def run_steps(spec: RunSpec, compression_reused: bool = False) -> int:
         elif st.kind == "equilibrate":
             steps += EQUILIBRATE_STEPS
         else:
-            steps += int(round(st.eps_a_end / (st.rate * _dt(spec))))
+            steps += strain_stage_steps(st, _dt(spec))
     return steps
 
 
@@ -110,8 +104,10 @@ class Budget:
     def total(self, i: int) -> float:
         return sum(v[i] for v in self.particle_steps.values())
 
-    def hours(self, i: int, us: float = US_PER_PARTICLE_STEP) -> float:
-        """Wall hours with ``jobs`` runs in parallel (one core each) at ``us`` µs per particle-step."""
+    def hours(self, i: int, us: Optional[float] = None) -> float:
+        """Wall hours with ``jobs`` runs in parallel (one core each) at ``us`` µs per particle-step
+        (default :data:`US_PER_PARTICLE_STEP`)."""
+        us = US_PER_PARTICLE_STEP if us is None else us
         return self.total(i) * us * 1e-6 / self.jobs / 3600.0
 
     def record(self) -> dict:
@@ -176,8 +172,25 @@ def n_matching(options, tests) -> int:
     return n
 
 
+def group_counts(options, tests, fitted: Sequence[int], kept: int, rematch_lookups: int) -> dict:
+    """Simulations by purpose group (the module docstring's formulas) of a study of ``tests``
+    under ``options`` whose path calibrates sets of ``fitted`` parameters each (kept or
+    rejected), keeps ``kept`` of them (their held-out runs) and makes ``rematch_lookups``
+    re-matching lookups."""
+    o = options
+    n_cal = sum(t.role == "calibration" for t in tests)
+    n_held = sum(t.role == "held-out" for t in tests)
+    n_match = n_matching(o, tests)
+    return {"matching": n_match * (1 + rematch_lookups), "baseline": len(tests) * len(o.seeds),
+            "signatures": (len(o.mechanisms) + 1) * len(tests) * len(o.signature_seeds),
+            "calibration": sum(evaluations(o, k) for k in fitted) * n_cal * len(o.calibration_seeds),
+            "held-out": kept * n_held * len(o.seeds)}
+
+
 def study_budget(study, jobs: Optional[int] = None) -> Budget:
-    """The budget of ``study`` (a :class:`~.study.Study` before it runs: tests planned, options resolved)."""
+    """The budget of ``study`` (a :class:`~.study.Study` before it runs: tests planned, options
+    resolved): counts from :func:`group_counts` for no set (least) and for the largest path with
+    two re-matching lookups per set (most), particle-steps from :func:`run_steps`."""
     o = study.options
     tests, base = study.tests, study.base
     n = base.sample.n
@@ -187,16 +200,15 @@ def study_budget(study, jobs: Optional[int] = None) -> Budget:
     def ps(spec: RunSpec, ts, seeds, purpose: str, reused: bool = False) -> float:
         return float(sum(n * run_steps(study.spec_for_test(spec, t, s, purpose), reused) for t in ts for s in seeds))
 
+    sets = largest_path(o.mechanisms, o.max_mechanisms)
+    # re-matching (Options.rematch): at most two lookups per set, at its calibration's start and its fitted values
+    least = group_counts(o, tests, [], 0, 0)
+    most = group_counts(o, tests, [k for _, k in sets], len(sets), 2 * len(sets) if o.rematch else 0)
     b = Budget(jobs=jobs or o.jobs)
-    n_match = n_matching(o, tests)
+    b.counts = {g: [least[g], most[g]] for g in GROUPS}
     a, e = COMPRESS_STEPS
     per_prep = n * (a * n ** e + EQUILIBRATE_STEPS)
-    # re-matching (Options.rematch): at most two lookups per set, at its calibration's start and its fitted values
-    n_re = 2 * min(o.max_mechanisms, len(o.mechanisms)) * n_match if o.rematch else 0
-    b.counts["matching"] = [n_match, n_match + n_re]
-    b.particle_steps["matching"] = [n_match * per_prep, (n_match + n_re) * per_prep]
-    nb = len(tests) * len(o.seeds)
-    b.counts["baseline"] = [nb, nb]
+    b.particle_steps["matching"] = [least["matching"] * per_prep, most["matching"] * per_prep]
     b.particle_steps["baseline"] = [ps(base, tests, o.seeds, "base")] * 2
     sig = 0.0
     shares = {}
@@ -205,10 +217,7 @@ def study_budget(study, jobs: Optional[int] = None) -> Budget:
         shares[m] = shares_first_stage(study, spec)
         sig += ps(spec, tests, o.signature_seeds, f"sig-{m}", shares[m])
     sig += ps(base, tests, o.signature_seeds, "sig-density")
-    ns = (len(o.mechanisms) + 1) * len(tests) * len(o.signature_seeds)
-    b.counts["signatures"] = [ns, ns]
     b.particle_steps["signatures"] = [sig, sig]
-    sets = largest_path(o.mechanisms, o.max_mechanisms)
     b.sets = [{"mechanisms": list(s), "fitted_parameters": k, "evaluations": evaluations(o, k),
                "compression_reused": all(shares[m] for m in s)} for s, k in sets]
     cal_ps = held_ps = 0.0
@@ -216,27 +225,18 @@ def study_budget(study, jobs: Optional[int] = None) -> Budget:
         r = s_["compression_reused"]
         cal_ps += s_["evaluations"] * ps(base, cal, o.calibration_seeds, "cal0", r)
         held_ps += ps(base, held, o.seeds, "after", r)
-    n_cal = sum(s_["evaluations"] for s_ in b.sets) * len(cal) * len(o.calibration_seeds)
-    b.counts["calibration"] = [0, n_cal]
     b.particle_steps["calibration"] = [0.0, cal_ps]
-    b.counts["held-out"] = [0, len(sets) * len(held) * len(o.seeds)]
     b.particle_steps["held-out"] = [0.0, held_ps]
     return b
 
 
 def path_counts(study) -> dict:
-    """The simulations the path that ``study`` took asks for by the module docstring's formulas
-    (every set calibrated, kept or rejected; held-out runs for the kept ones): what
-    ``study.simulations`` must show, computed from the options and the path alone."""
-    o = study.options
-    cal = [t for t in study.tests if t.role == "calibration"]
-    held = [t for t in study.tests if t.role == "held-out"]
-    n_match = n_matching(o, study.tests)
+    """The simulations the path that ``study`` took asks for (:func:`group_counts`: every set
+    calibrated, kept or rejected; held-out runs for the kept ones): what ``study.simulations``
+    must show, computed from the options and the path alone."""
     sets = [e["calibration"] for e in study.path] + [r["calibration"] for r in study.rejected]
-    return {"matching": n_match * (1 + study.rematch_lookups), "baseline": len(study.tests) * len(o.seeds),
-            "signatures": (len(o.mechanisms) + 1) * len(study.tests) * len(o.signature_seeds),
-            "calibration": sum(evaluations(o, len(c["parameters"])) for c in sets) * len(cal) * len(o.calibration_seeds),
-            "held-out": len(study.path) * len(held) * len(o.seeds)}
+    return group_counts(study.options, study.tests, [len(c["parameters"]) for c in sets], len(study.path),
+                        study.rematch_lookups)
 
 
 class Counts:
@@ -265,8 +265,4 @@ def status_of(result) -> str:
     if not getattr(result, "ok", s in ("complete", "reused")):
         return "failed"
     return s if s in ("complete", "reused") else "complete"
-
-
-def hours(particle_steps: float, jobs: int, us: float = US_PER_PARTICLE_STEP) -> float:
-    return particle_steps * us * 1e-6 / jobs / 3600.0
 

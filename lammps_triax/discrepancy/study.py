@@ -113,6 +113,7 @@ class Study:
         self.noise: Optional[pd.DataFrame] = None
         self.sig: dict[str, pd.Series] = {}              # signature of every candidate (σ_d units per unit parameter)
         self.sig_steps: dict[str, float] = {}            # its parameter step (fit coordinates)
+        self.packing_shifts: dict[str, float] = {}       # prepared-RD shift of each probe (packing_shift)
         self.sig_density = pd.Series(dtype=float)        # the density nuisance's signature (per unit μ_prep)
         self.density_nuisance: dict[str, dict] = {}      # per test: σ_μ of the matched μ_prep and its terms
         self.excluded: dict[str, str] = {}               # candidates left out of the ranking, and why
@@ -278,6 +279,7 @@ class Study:
                                              / self.sigma_d(t, feat)) if seeds else np.nan
             self.sig[name] = pd.Series(col, dtype=float)
         self.sig_steps = steps
+        self.packing_shifts = {name: self.packing_shift(name) for name in o.mechanisms}
         self.density_signature()
         self._timed("signatures", t0)
         return self.sig
@@ -302,7 +304,7 @@ class Study:
         """Whether the set ``names`` needs its densities re-matched (``Options.rematch``): one of
         them shifts the prepared relative density by more than ``Options.rematch_rd``."""
         o = self.options
-        return o.rematch and any(abs(self.packing_shift(n)) > o.rematch_rd for n in names)
+        return o.rematch and any(abs(self.packing_shifts[n]) > o.rematch_rd for n in names)
 
     def rematched(self, spec: RunSpec, tests: Sequence[PlannedTest]) -> list[PlannedTest]:
         """``tests`` matched again under the model ``spec``: its own density lookups and limit

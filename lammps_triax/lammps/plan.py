@@ -208,6 +208,22 @@ def time_step(spec: RunSpec, classes: SizeClasses) -> tuple[float, float]:
     return spec.numerics.dt_factor * scale, scale
 
 
+def strain_stage_steps(st, dt: float) -> int:
+    """Steps of a strain-controlled shear stage (drained, undrained): ε_a,end / (ε̇ Δt), rounded."""
+    return int(round(st.eps_a_end / (st.rate * dt)))
+
+
+def spec_time_step(spec: RunSpec) -> float:
+    """Δt of the runs of ``spec`` (:func:`time_step` over the size classes :func:`build_plan`
+    uses: its packing's where it has one, else the grading's)."""
+    s, g = spec.sample, spec.grading
+    if s.packing is not None:
+        classes = read_packing(s.packing, periodic=s.boundary == "periodic").classes
+    else:
+        classes = size_classes(s.n, g.d50, g.Cu, g.scale, g.n_classes, g.basis)
+    return time_step(spec, classes)[0]
+
+
 def build_plan(spec: RunSpec) -> RunPlan:
     """Derive everything a run needs; raises SpecError on anything that cannot run."""
     spec.check()  # specs built in Python get the same checks as programs
@@ -313,7 +329,7 @@ def _stage_plan(i: int, st, spec: RunSpec, dt: float, msgs: list[str]) -> StageP
         return StagePlan(i, st.kind, st.kind, "stages/compress.lmp.j2", st.max_steps, chunk, st.max_rate, params)
     if st.kind in ("drained", "undrained"):
         I = _check_rate(f"{key}.rate", st.rate, spec.stage_pressure(st), spec, msgs)
-        budget = int(round(st.eps_a_end / (st.rate * dt)))
+        budget = strain_stage_steps(st, dt)
         params = dict(eps_a_end=st.eps_a_end, rate_record=rate_record(st, I))
         if st.kind == "drained":
             params.update(p=st.cell_pressure or p0, gain=st.gain, max_rate=st.max_rate)
