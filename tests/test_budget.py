@@ -70,6 +70,7 @@ def test_the_simulations_a_study_ran_are_the_planned_ones(studies, key):
     assert ran["matching"]["requested"] > 0 and ran["signatures"]["requested"] > 0
     res = study.res
     assert res["simulations"] == ran and res["plan"]["counts"]["baseline"] == [12, 12]
+    assert res["complete"] is True and res["stopped_after"] is None
 
 
 def test_the_friction_paths_counts_by_hand(studies):
@@ -134,3 +135,68 @@ def test_cli_plan_prints_the_budget_and_runs_nothing(tmp_path):
                           str(ROOT / "programs" / "diagnose" / "kfs_thesis.toml"), "--out", str(out),
                           "--inertial-number", "0.5", "--plan"], capture_output=True, text=True, cwd=tmp_path, timeout=600)
     assert bad.returncode != 0 and len(bad.stderr.strip().splitlines()) == 1 and "inertial_number" in bad.stderr
+
+
+@pytest.mark.parametrize("stop", ["baseline", "ranking"])
+def test_a_partial_diagnosis_runs_what_it_says_and_says_so(tmp_path, stop):
+    """--stop-after: the baseline (and, after the ranking, the signatures) and nothing more, as
+    planned; diagnosis.json and report.md say the diagnosis is partial; the targets' 'after' is
+    the baseline's (nothing calibrated)."""
+    rng = np.random.default_rng(4300)
+    model = M.get("interparticle_friction").apply(BASE, {"mu": 0.45}, M.Context())
+    folder = write_measured(tmp_path / "m", measured_tests(model, DEFS, rng))
+    o = options(stop_after=stop)
+    plan = B.study_budget(Study(load_measured(folder), BASE, tmp_path / "o", o))
+    study = run_study(folder, BASE, tmp_path / "o", o, log=lambda *a: None, simulate=fake_run_specs)
+    ran = study.simulations.record()
+    assert ran["calibration"]["requested"] == ran["held-out"]["requested"] == 0
+    assert (ran["signatures"]["requested"] > 0) == (stop == "ranking")
+    for g in B.GROUPS:
+        assert ran[g]["requested"] == B.path_counts(study)[g] and plan.counts[g][0] <= ran[g]["requested"] <= plan.counts[g][1]
+    res = study.res
+    assert res["complete"] is False and res["stopped_after"] == stop
+    assert (res["ranking"] is None) == (stop == "baseline")
+    if stop == "ranking":
+        assert res["cause"] == "interparticle_friction"     # the hidden friction is named, nothing fitted
+    assert res["gain"] is None and res["calibration"] is None
+    phi = [x for x in res["targets"] if x["feature"] == "phi_peak_deg"]
+    assert phi and all(x["after"] == x["before"] for x in phi)
+    assert f"Partial diagnosis: stopped after the {stop}" in (tmp_path / "o" / "report.md").read_text()
+    with pytest.raises(SpecError, match="stop_after"):
+        options(stop_after="signatures").resolved()
+
+
+def test_run_seconds_are_the_stages_a_run_ran_itself(tmp_path):
+    """Simulation seconds of a run folder: its stages' wall times, without a stage 1 copied from
+    another run; nothing for a folder without a record."""
+    import json
+    (tmp_path / "a").mkdir()
+    (tmp_path / "a" / "run.json").write_text(json.dumps({"stages": [{"wall_s": 30.0}, {"wall_s": 2.5}, {"wall_s": 60.0}]}))
+    (tmp_path / "b").mkdir()
+    (tmp_path / "b" / "run.json").write_text(json.dumps({"stages": [{"wall_s": 30.0}, {"wall_s": 2.5}, {"wall_s": 60.0}],
+                                                         "first_stage_from": {"folder": "../a", "used": True}}))
+    assert B.run_seconds(tmp_path / "a") == 92.5
+    assert B.run_seconds(tmp_path / "b") == 62.5
+    assert B.run_seconds(tmp_path / "none") == 0.0
+    c = B.Counts()
+    c.add("baseline", "complete", B.run_seconds(tmp_path / "a"))
+    c.add("baseline", "reused", B.run_seconds(tmp_path / "b"))
+    r = c.record()
+    assert r["baseline"]["run_s"] == r["total"]["run_s"] == 155.0 and r["baseline"]["requested"] == 2
+
+
+def test_cli_says_a_diagnosis_is_partial(monkeypatch, capsys, tmp_path):
+    """``lammps-triax diagnose --stop-after baseline`` passes the option on and its last line says partial."""
+    import lammps_triax.cli.diagnose as cli_diagnose
+    from lammps_triax.cli import main
+    seen = {}
+
+    def fake(measured, baseline, out, opts):
+        seen["stop"] = opts.stop_after
+        return {"cause": None, "gain": None, "stopped_after": opts.stop_after}
+    monkeypatch.setattr(cli_diagnose, "diagnose", fake)
+    assert main(["diagnose", str(tmp_path), "--baseline", str(tmp_path / "b.toml"), "--out", str(tmp_path / "o"),
+                 "--stop-after", "baseline"]) == 0
+    assert seen["stop"] == "baseline" and "partial (stopped after the baseline)" in capsys.readouterr().out
+    assert main(["diagnose", str(tmp_path), "--baseline", str(tmp_path / "b.toml"), "--out", str(tmp_path / "o")]) == 0
+    assert seen["stop"] is None and "partial" not in capsys.readouterr().out

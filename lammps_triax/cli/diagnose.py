@@ -23,7 +23,7 @@ def _diagnose(args) -> int:
                    p_ref=args.p_ref * 1e3 if args.p_ref else None, measured_scatter=args.measured_scatter,
                    lab_noise_kPa=args.lab_noise_kPa, liquefied_fraction=args.liquefied_fraction,
                    calibration=args.calibration, calibration_budget=args.calibration_budget,
-                   max_mechanisms=args.max_mechanisms, rematch=args.rematch,
+                   max_mechanisms=args.max_mechanisms, rematch=args.rematch, stop_after=args.stop_after,
                    runs_dir=str(args.runs_dir) if args.runs_dir else None, figures=not args.no_figures)
     if args.plan:
         b = plan_study(args.measured_dir, args.baseline, args.out, opts)
@@ -33,7 +33,8 @@ def _diagnose(args) -> int:
     g = res["gain"]
     gain = (f"{100 * g['mean']:.0f} % (95 % {100 * g['lower95']:.0f} … {100 * g['upper95']:.0f} %)"
             if g is not None else "–")
-    print(f"cause: {res['cause']}; held-out gain: {gain}; see {args.out / 'report.md'}")
+    part = f"partial (stopped after the {res['stopped_after']}); " if res.get("stopped_after") else ""
+    print(f"{part}cause: {res['cause']}; held-out gain: {gain}; see {args.out / 'report.md'}")
     return 0
 
 
@@ -92,6 +93,10 @@ def register(sub) -> None:
     d.add_argument("--rematch", action="store_true",
                    help="re-match the densities under an extended model whose probe shifts the prepared relative "
                         "density by more than 0.02 (its own limit void ratios and lookup: cohesion packs looser)")
+    d.add_argument("--stop-after", choices=("baseline", "ranking"), default=default("stop_after"),
+                   help="a partial diagnosis: stop after the baseline runs (the comparison with the lab and the "
+                        "targets' 'before') or after the ranking (the named cause); diagnosis.json says "
+                        "complete: false, and the same command without it continues from the same runs")
     d.add_argument("--plan", action="store_true",
                    help="print the simulations the diagnosis will ask for, by purpose, and the estimated "
                         "time (lammps_triax/discrepancy/budget.py); run nothing")

@@ -13,6 +13,9 @@ Simulations by purpose, as :mod:`.study` and :mod:`.joint` request them:
                  maxiter (bounded, one parameter) or maxiter × parameters (Nelder–Mead)
     held-out     per kept set: held-out tests × seeds
 
+A partial diagnosis (``Options.stop_after``) asks for no calibration and no held-out runs, and,
+stopped after the baseline, for no signatures.
+
 The first three are fixed by the options.  How many sets the data select is not: the plan
 gives the range from none (no significant discrepancy) to ``max_mechanisms`` sets built from
 the candidates with the most fitted parameters.
@@ -29,9 +32,11 @@ parameters are not known before the data pick them).
 """
 from __future__ import annotations
 
+import json
 from collections import Counter
 from dataclasses import dataclass, field
 from functools import lru_cache
+from pathlib import Path
 from typing import Optional, Sequence
 
 from lammps_triax.discrepancy.mechanisms import get
@@ -178,11 +183,13 @@ def group_counts(options, tests, fitted: Sequence[int], kept: int, rematch_looku
     rejected), keeps ``kept`` of them (their held-out runs) and makes ``rematch_lookups``
     re-matching lookups."""
     o = options
+    if o.stop_after is not None:          # a partial diagnosis (Options.stop_after) calibrates nothing
+        fitted, kept, rematch_lookups = [], 0, 0
     n_cal = sum(t.role == "calibration" for t in tests)
     n_held = sum(t.role == "held-out" for t in tests)
     n_match = n_matching(o, tests)
     return {"matching": n_match * (1 + rematch_lookups), "baseline": len(tests) * len(o.seeds),
-            "signatures": (len(o.mechanisms) + 1) * len(tests) * len(o.signature_seeds),
+            "signatures": 0 if o.stop_after == "baseline" else (len(o.mechanisms) + 1) * len(tests) * len(o.signature_seeds),
             "calibration": sum(evaluations(o, k) for k in fitted) * n_cal * len(o.calibration_seeds),
             "held-out": kept * n_held * len(o.seeds)}
 
@@ -217,7 +224,9 @@ def study_budget(study, jobs: Optional[int] = None) -> Budget:
         shares[m] = shares_first_stage(study, spec)
         sig += ps(spec, tests, o.signature_seeds, f"sig-{m}", shares[m])
     sig += ps(base, tests, o.signature_seeds, "sig-density")
-    b.particle_steps["signatures"] = [sig, sig]
+    b.particle_steps["signatures"] = [sig, sig] if most["signatures"] else [0.0, 0.0]
+    if o.stop_after is not None:
+        sets = []
     b.sets = [{"mechanisms": list(s), "fitted_parameters": k, "evaluations": evaluations(o, k),
                "compression_reused": all(shares[m] for m in s)} for s, k in sets]
     cal_ps = held_ps = 0.0
@@ -240,23 +249,42 @@ def path_counts(study) -> dict:
 
 
 class Counts:
-    """Simulations a study ran, by purpose group and outcome (run / reused / failed)."""
+    """Simulations a study ran, by purpose group and outcome (run / reused / failed), and their
+    simulation seconds (:func:`run_seconds`: reused runs count the time they took when they ran,
+    so a study continued over several sessions adds up to what it cost)."""
 
     def __init__(self) -> None:
         self._c: dict[str, Counter] = {g: Counter() for g in GROUPS}
+        self._s: dict[str, float] = {g: 0.0 for g in GROUPS}
 
-    def add(self, group: str, status: str) -> None:
+    def add(self, group: str, status: str, seconds: float = 0.0) -> None:
         self._c.setdefault(group, Counter())[status] += 1
+        self._s[group] = self._s.get(group, 0.0) + float(seconds)
 
     def record(self) -> dict:
-        """{group: {requested, run, reused, failed}} and the totals."""
+        """{group: {requested, run, reused, failed, run_s}} and the totals."""
         out = {}
         for g, c in self._c.items():
             req = sum(c.values())
             out[g] = {"requested": req, "run": c.get("complete", 0), "reused": c.get("reused", 0),
-                      "failed": req - c.get("complete", 0) - c.get("reused", 0)}
-        out["total"] = {k: sum(v[k] for v in out.values()) for k in ("requested", "run", "reused", "failed")}
+                      "failed": req - c.get("complete", 0) - c.get("reused", 0), "run_s": self._s.get(g, 0.0)}
+        out["total"] = {k: sum(v[k] for v in out.values()) for k in ("requested", "run", "reused", "failed", "run_s")}
         return out
+
+
+def run_seconds(folder) -> float:
+    """Simulation seconds of one run folder: the wall time of the stages it ran itself (run.json
+    ``stages[].wall_s``; a stage 1 taken from another run's restart, ``first_stage_from.used``, is
+    that run's, not this one's).  One core each, as the runs ran; the part of an interrupted
+    attempt that a resume ran again is not counted.  0 where there is no record."""
+    try:
+        rec = json.loads((Path(folder) / "run.json").read_text())
+    except (OSError, ValueError):
+        return 0.0
+    stages = [st for st in rec.get("stages") or [] if isinstance(st, dict)]
+    if (rec.get("first_stage_from") or {}).get("used") and stages:
+        stages = stages[1:]
+    return float(sum(st.get("wall_s") or 0.0 for st in stages))
 
 
 def status_of(result) -> str:

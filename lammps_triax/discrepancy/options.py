@@ -16,6 +16,7 @@ from lammps_triax.model.validation import SpecError
 Matching = Literal["relative_density", "void_ratio"]
 Density = Literal["lookup", "per_specimen"]
 Calibration = Literal["bounded", "gp"]
+StopAfter = Literal["baseline", "ranking"]
 
 
 @dataclass
@@ -54,6 +55,7 @@ class Options:
     liquefied_fraction: float = 0.05           # p′ below this fraction of p′0 reads as "≈ 0" (noise.py)
     measured_scatter: float = 1.0              # specimen scatter of the measured data / that of one DEM seed
     figures: bool = True
+    stop_after: Optional[StopAfter] = None     # a partial diagnosis: stop after the baseline or the ranking (study.py)
     runs_dir: Optional[str] = None             # folder of the run folders (default OUT/runs); share it to reuse runs
 
     def resolved(self) -> "Options":
@@ -70,6 +72,8 @@ class Options:
                             "(quasi-static shear; 1e-3 is the checked one, lammps_triax/model/rates.py)")
         if self.inertial_number is not None and self.rate is not None:
             raise SpecError("give rate or inertial_number, not both")
+        if self.stop_after not in (None, "baseline", "ranking"):
+            raise SpecError(f"stop_after = {self.stop_after!r}: give 'baseline', 'ranking' or nothing (the whole study)")
         o.mechanisms = list(self.mechanisms or runnable())
         for m in o.mechanisms:
             if not get(m).runnable:

@@ -60,7 +60,10 @@ def diagnosis(study) -> dict:
     cal = study.calibration
     g = study.gain
     disc = study.discrepancies() if study.noise is not None else pd.DataFrame()
+    stop = study.options.stop_after
     return _json({
+        "complete": stop is None,
+        "stopped_after": stop,
         "matching": {"method": study.options.matching, "mu_grid": list(study.options.mu_grid),
                      "mu_resolution": study.options.mu_resolution,
                      "limit_p_kPa": study.options.limit_p_kPa,
@@ -104,7 +107,8 @@ def diagnosis(study) -> dict:
 def _simulations_table(res: dict) -> str:
     """What the study ran by purpose against what the plan allowed (budget.py)."""
     sims, plan = res.get("simulations") or {}, (res.get("plan") or {}).get("counts", {})
-    lines = ["| purpose | requested | run | reused | failed | planned |", "|---|---|---|---|---|---|"]
+    lines = ["| purpose | requested | run | reused | failed | planned | simulation time (core-h) |",
+             "|---|---|---|---|---|---|---|"]
     for g in (*GROUPS, "total"):
         c = sims.get(g, {})
         if g == "total":
@@ -112,7 +116,13 @@ def _simulations_table(res: dict) -> str:
         else:
             pl = plan.get(g)
         pl_s = "" if not pl else (f"{pl[0]}" if pl[0] == pl[1] else f"{pl[0]} – {pl[1]}")
-        lines.append(f"| {g} | {c.get('requested', 0)} | {c.get('run', 0)} | {c.get('reused', 0)} | {c.get('failed', 0)} | {pl_s} |")
+        lines.append(f"| {g} | {c.get('requested', 0)} | {c.get('run', 0)} | {c.get('reused', 0)} | {c.get('failed', 0)} "
+                     f"| {pl_s} | {c.get('run_s', 0.0) / 3600:.2f} |")
+    tot = (sims.get("total") or {}).get("run_s", 0.0)
+    jobs = (res.get("options") or {}).get("jobs") or 1
+    lines += ["", f"Simulation time: the stages' wall time in each run's run.json, reused runs included (the time "
+              f"they took when they ran), one core each: {tot / 3600:.2f} core-h, about {tot / 3600 / jobs:.2f} h with "
+              f"{jobs} runs in parallel."]
     return "\n".join(lines)
 
 
@@ -217,6 +227,8 @@ def cause_line(res: dict) -> str:
     """The report's first line: the named cause, or the selected mechanisms in the order added; a
     mechanism not separable from other candidates is named with them ("a or b"), never alone."""
     mechs = res.get("mechanisms") or []
+    if res.get("stopped_after") == "baseline":
+        return "**Cause:** not ranked (stopped after the baseline)"
     if not mechs:
         return f"**Cause:** {res['cause'] or 'none named'}"
     parts = [m["name"] if not m["not_separable_from"] else
@@ -260,6 +272,12 @@ def _pct(v) -> str:
 def write_report(study, res: dict, path: Path, figs: Sequence[Path]) -> None:
     """report.md of a study (written atomically)."""
     L = ["# Diagnosis: measured vs simulated", ""]
+    if res.get("stopped_after"):
+        L += [f"**Partial diagnosis: stopped after the {res['stopped_after']}** (`--stop-after "
+              f"{res['stopped_after']}`): "
+              + ("no signature run, no cause ranked, " if res["stopped_after"] == "baseline" else "")
+              + "nothing calibrated; every 'after' below is the baseline's. The same command without "
+              "`--stop-after` continues from these runs.", ""]
     r = res["ranking"]
     L += [f"{cause_line(res)} — {r['decision'] if r else ''}", ""]
     if res["gain"] is not None:

@@ -40,6 +40,9 @@ original ``.dat`` files) and a baseline program, :func:`run_study` runs the step
    their variance (floored), with a bootstrap interval over the seeds (no new simulation); every
    set on the path is held out as it is kept (:func:`~.joint.hold_out`).
 
+``Options.stop_after`` ends a partial diagnosis after step 2 (``baseline``) or 4 (``ranking``);
+its outputs say so (``complete: false``), and the same study without it continues from its runs.
+
 Every simulation goes through one injectable simulator (``simulate``, default
 :func:`~.design.sweep_simulate`: LAMMPS through :func:`lammps_triax.workflows.sweep.run_specs`);
 the completed runs form the study's :class:`~.runtable.RunTable`.  Outputs (:mod:`.report`):
@@ -60,7 +63,7 @@ import numpy as np
 import pandas as pd
 
 from lammps_triax.discrepancy import discrepancies as D, joint
-from lammps_triax.discrepancy.budget import Counts, group_of, status_of
+from lammps_triax.discrepancy.budget import Counts, group_of, run_seconds, status_of
 from lammps_triax.discrepancy.checks import validate_options
 from lammps_triax.discrepancy.curves import curve_error, curve_features, model_error, rank_feature_names
 from lammps_triax.discrepancy.design import PlannedTest, Simulate, baseline_spec, plan_tests, shear_rate, spec_for_test, sweep_simulate
@@ -148,7 +151,7 @@ class Study:
         def sim(specs, out, jobs):
             res = self.simulator(specs, out, jobs)
             for r in res:
-                self.simulations.add(group, status_of(r))
+                self.simulations.add(group, status_of(r), run_seconds(r.folder))
             return res
         return sim
 
@@ -157,7 +160,7 @@ class Study:
         line per failed one to ``failures``."""
         res = self.simulator([r.spec for r in requests], self.runs_dir, self.options.jobs)
         for (purpose, t, seed, spec), r in zip(requests, res):
-            self.simulations.add(group_of(purpose), status_of(r))
+            self.simulations.add(group_of(purpose), status_of(r), run_seconds(r.folder))
             if not r.ok:
                 self.failures.append(f"{r.folder.name}: {(r.error or r.status).splitlines()[0]}")
                 continue
@@ -463,10 +466,12 @@ def _run_study(measured, baseline, out, options: Options, ranker, log, simulate)
     study.match_densities()
     log("  matched μ_prep: " + ", ".join(f"{t.id} {t.mu_prep:g}" for t in study.tests))
     study.baseline()
-    study.signatures()
-    r = study.rank(ranker)
-    log(f"  ranking: {r.decision}")
-    if r.winner is not None:
+    stop = study.options.stop_after          # a partial diagnosis (Options.stop_after): diagnosis.json says so
+    if stop != "baseline":
+        study.signatures()
+        r = study.rank(ranker)
+        log(f"  ranking: {r.decision}")
+    if stop is None and r.winner is not None:
         study.calibrate_path()
         g = study.held_out()
         gg = g["gain"]
