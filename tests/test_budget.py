@@ -20,6 +20,7 @@ from lammps_triax.discrepancy import budget as B
 from lammps_triax.discrepancy import mechanisms as M
 from lammps_triax.discrepancy.measured import load_measured
 from lammps_triax.discrepancy.options import Options
+from lammps_triax.discrepancy.report import write_report
 from lammps_triax.discrepancy.study import Study, run_study
 from lammps_triax.discrepancy.synthetic import write_measured
 from lammps_triax.lammps.plan import build_plan
@@ -151,8 +152,15 @@ def test_a_partial_diagnosis_runs_what_it_says_and_says_so(tmp_path, stop):
     ran = study.simulations.record()
     assert ran["calibration"]["requested"] == ran["held-out"]["requested"] == 0
     assert (ran["signatures"]["requested"] > 0) == (stop == "ranking")
+    so, n_t = study.options, len(study.tests)
+    p0s = {t.p0_kPa for t in study.tests}
+    limits = 0 if so.limit_p_kPa is None or so.limit_p_kPa in p0s else 2   # the limits' two frictions
+    by_hand = {"matching": (len(p0s) * len(so.mu_grid) + limits) * len(so.matching_seeds),
+               "baseline": n_t * len(so.seeds),
+               "signatures": (len(so.mechanisms) + 1) * n_t * len(so.signature_seeds) if stop == "ranking" else 0,
+               "calibration": 0, "held-out": 0}
     for g in B.GROUPS:
-        assert ran[g]["requested"] == B.path_counts(study)[g] and plan.counts[g][0] <= ran[g]["requested"] <= plan.counts[g][1]
+        assert ran[g]["requested"] == by_hand[g] and plan.counts[g][0] <= ran[g]["requested"] <= plan.counts[g][1]
     res = study.res
     assert res["complete"] is False and res["stopped_after"] == stop
     assert (res["ranking"] is None) == (stop == "baseline")
@@ -161,7 +169,14 @@ def test_a_partial_diagnosis_runs_what_it_says_and_says_so(tmp_path, stop):
     assert res["gain"] is None and res["calibration"] is None
     phi = [x for x in res["targets"] if x["feature"] == "phi_peak_deg"]
     assert phi and all(x["after"] == x["before"] for x in phi)
-    assert f"Partial diagnosis: stopped after the {stop}" in (tmp_path / "o" / "report.md").read_text()
+    report = (tmp_path / "o" / "report.md").read_text()
+    assert f"Partial diagnosis: stopped after the {stop}" in report
+    # a trend over a group of tests (n of E01 over p'0) is named by the group's size, not by its ids joined
+    ids = [t.id for t in study.tests]
+    trend = {"test": "+".join(ids), "feature": "n_E01", "measured": 0.7, "simulated": 0.2, "seed_sd": 0.01, "z": 50.0}
+    write_report(study, {**res, "discrepancies": [trend, *res["discrepancies"]]}, tmp_path / "r.md", [])
+    rows = (tmp_path / "r.md").read_text()
+    assert f"| {len(ids)} drained tests ({ids[0]} … {ids[-1]}) | n_E01 |" in rows and trend["test"] not in rows
     with pytest.raises(SpecError, match="stop_after"):
         options(stop_after="signatures").resolved()
 

@@ -32,11 +32,9 @@ parameters are not known before the data pick them).
 """
 from __future__ import annotations
 
-import json
 from collections import Counter
 from dataclasses import dataclass, field
 from functools import lru_cache
-from pathlib import Path
 from typing import Optional, Sequence
 
 from lammps_triax.discrepancy.mechanisms import get
@@ -183,8 +181,6 @@ def group_counts(options, tests, fitted: Sequence[int], kept: int, rematch_looku
     rejected), keeps ``kept`` of them (their held-out runs) and makes ``rematch_lookups``
     re-matching lookups."""
     o = options
-    if o.stop_after is not None:          # a partial diagnosis (Options.stop_after) calibrates nothing
-        fitted, kept, rematch_lookups = [], 0, 0
     n_cal = sum(t.role == "calibration" for t in tests)
     n_held = sum(t.role == "held-out" for t in tests)
     n_match = n_matching(o, tests)
@@ -207,7 +203,8 @@ def study_budget(study, jobs: Optional[int] = None) -> Budget:
     def ps(spec: RunSpec, ts, seeds, purpose: str, reused: bool = False) -> float:
         return float(sum(n * run_steps(study.spec_for_test(spec, t, s, purpose), reused) for t in ts for s in seeds))
 
-    sets = largest_path(o.mechanisms, o.max_mechanisms)
+    # a partial diagnosis (Options.stop_after) calibrates nothing: no set on its path
+    sets = [] if o.stop_after is not None else largest_path(o.mechanisms, o.max_mechanisms)
     # re-matching (Options.rematch): at most two lookups per set, at its calibration's start and its fitted values
     least = group_counts(o, tests, [], 0, 0)
     most = group_counts(o, tests, [k for _, k in sets], len(sets), 2 * len(sets) if o.rematch else 0)
@@ -225,8 +222,6 @@ def study_budget(study, jobs: Optional[int] = None) -> Budget:
         sig += ps(spec, tests, o.signature_seeds, f"sig-{m}", shares[m])
     sig += ps(base, tests, o.signature_seeds, "sig-density")
     b.particle_steps["signatures"] = [sig, sig] if most["signatures"] else [0.0, 0.0]
-    if o.stop_after is not None:
-        sets = []
     b.sets = [{"mechanisms": list(s), "fitted_parameters": k, "evaluations": evaluations(o, k),
                "compression_reused": all(shares[m] for m in s)} for s, k in sets]
     cal_ps = held_ps = 0.0
@@ -277,11 +272,14 @@ def run_seconds(folder) -> float:
     ``stages[].wall_s``; a stage 1 taken from another run's restart, ``first_stage_from.used``, is
     that run's, not this one's).  One core each, as the runs ran; the part of an interrupted
     attempt that a resume ran again is not counted.  0 where there is no record."""
+    from lammps_triax.model.record import RunRecordError, read_record
     try:
-        rec = json.loads((Path(folder) / "run.json").read_text())
-    except (OSError, ValueError):
+        rec = read_record(folder)
+    except (OSError, RunRecordError):
         return 0.0
-    stages = [st for st in rec.get("stages") or [] if isinstance(st, dict)]
+    if rec is None:
+        return 0.0
+    stages = rec.get("stages") or []
     if (rec.get("first_stage_from") or {}).get("used") and stages:
         stages = stages[1:]
     return float(sum(st.get("wall_s") or 0.0 for st in stages))

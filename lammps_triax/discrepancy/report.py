@@ -104,6 +104,13 @@ def diagnosis(study) -> dict:
     })
 
 
+def _test_label(test: str) -> str:
+    """A discrepancy row's test as the report names it: a trend feature's group of tests
+    (ids joined by ``+``, discrepancies.py) by its size, e.g. "20 drained tests (TMD6 … TMD24)"."""
+    ids = str(test).split("+")
+    return test if len(ids) == 1 else f"{len(ids)} drained tests ({ids[0]} … {ids[-1]})"
+
+
 def _simulations_table(res: dict) -> str:
     """What the study ran by purpose against what the plan allowed (budget.py)."""
     sims, plan = res.get("simulations") or {}, (res.get("plan") or {}).get("counts", {})
@@ -119,10 +126,10 @@ def _simulations_table(res: dict) -> str:
         lines.append(f"| {g} | {c.get('requested', 0)} | {c.get('run', 0)} | {c.get('reused', 0)} | {c.get('failed', 0)} "
                      f"| {pl_s} | {c.get('run_s', 0.0) / 3600:.2f} |")
     tot = (sims.get("total") or {}).get("run_s", 0.0)
-    jobs = (res.get("options") or {}).get("jobs") or 1
+    # core-hours only: reused runs ran in other sittings, with other numbers of runs in parallel,
+    # so no wall time of this sitting's --jobs describes them
     lines += ["", f"Simulation time: the stages' wall time in each run's run.json, reused runs included (the time "
-              f"they took when they ran), one core each: {tot / 3600:.2f} core-h, about {tot / 3600 / jobs:.2f} h with "
-              f"{jobs} runs in parallel."]
+              f"they took when they ran), one core each: {tot / 3600:.2f} core-h."]
     return "\n".join(lines)
 
 
@@ -175,7 +182,7 @@ def write_figures(study, folder: Path) -> list[Path]:
     top = disc.dropna(subset=["z"]).head(15)
     if len(top):
         fig, ax = plt.subplots(figsize=(8, 5))
-        ax.barh([f"{a}: {b}" for a, b in zip(top["test"], top["feature"])][::-1], top["z"].to_numpy()[::-1], color="tab:purple")
+        ax.barh([f"{_test_label(a)}: {b}" for a, b in zip(top["test"], top["feature"])][::-1], top["z"].to_numpy()[::-1], color="tab:purple")
         ax.set_xlabel("discrepancy (measured − simulated) / seed scatter")
         ax.grid(alpha=0.3)
         save(fig, "discrepancies.png")
@@ -301,7 +308,7 @@ def write_report(study, res: dict, path: Path, figs: Sequence[Path]) -> None:
     L += ["## What is wrong (largest discrepancies, in units of the seed scatter)", "",
           "| test | feature | measured | simulated | seed sd | z |", "|---|---|---|---|---|---|"]
     for row in res["discrepancies"][:20]:
-        L.append(f"| {row['test']} | {row['feature']} | {_fmt(row['measured'])} | {_fmt(row['simulated'])} | "
+        L.append(f"| {_test_label(row['test'])} | {row['feature']} | {_fmt(row['measured'])} | {_fmt(row['simulated'])} | "
                  f"{_fmt(row['seed_sd'])} | {_fmt(row['z'], 2)} |")
     if r:
         L += ["", "## Named cause: mechanism ranking", "",
