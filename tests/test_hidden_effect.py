@@ -60,16 +60,13 @@ DRAWS = {"interparticle_friction": (("mu", 0.50, 0.62, False),),
 #: two mechanisms hidden at once (each drawn from its DRAWS range): the lab's two gaps, stiffness
 #: and strength
 PAIRS = {"contact_stiffness+interparticle_friction": ("contact_stiffness", "interparticle_friction")}
-#: in CI: the mechanisms the pipeline finds (gains measured in the issue note); a hidden cohesion
-#: is not named (KNOWN), and a contact dashpot is not detectable in a quasi-static test to 4 % strain
+#: in CI: the mechanisms the pipeline finds (gains measured in the issue note); a contact dashpot
+#: is not detectable in a quasi-static test to 4 % strain (KNOWN), and cohesion runs in the slow
+#: suite (measured 2026-12-21: named at 61 % with the Hertz contact switched on, over Ec's 47 %;
+#: γ 40 fitted for 29 hidden, held-out gain 0.84 [0.56, 0.92]; 6 min, which CI has no room for)
 CI = ("interparticle_friction", "contact_stiffness", "hertz_mindlin", "rolling_resistance")
 #: known limits, measured (kept visible as xfail rather than dropped)
-KNOWN = {"cohesion": "named contact_stiffness (47 % explained, hertz_mindlin 39 %): cohesion is ranked by what it "
-                     "adds over the Hertz contact, so the Hertz part of the hidden DMT contact goes to the stiffness "
-                     "candidates; the path keeps Ec, held-out gain 0.34 [0.16, 0.54], and the re-matching is not "
-                     "reached (measured 2026-12-21; before the ranking over Hertz: named, gain 0.21, mis-matched "
-                     "densities)",
-         "viscous_damping": "a contact dashpot (zeta 0.58) leaves a quasi-static test (I ~ 6e-4) as it is: chi2 18.8 "
+KNOWN = {"viscous_damping": "a contact dashpot (zeta 0.58) leaves a quasi-static test (I ~ 6e-4) as it is: chi2 18.8 "
                             "for 44 features, 'no significant discrepancy' (measured 2026-12-12)"}
 SLOW = tuple(pytest.param(m, marks=pytest.mark.xfail(reason=KNOWN[m], strict=False)) if m in KNOWN else m
              for m in DRAWS if m not in CI)
@@ -189,8 +186,14 @@ def _check(cases, hidden):
         assert all(np.isfinite(e["objective"]) for e in cal["evaluations"])
         assert cal["objective_after"] <= cal["objective_before"]
         assert set(res["held_out_tests"]) == {d.id for d in definitions() if d.p0_kPa == P0S[1]}
-        for v in res["held_out"]["per_test"].values():
-            assert v["error_after"] < v["error_before"]
+        for tid, v in res["held_out"]["per_test"].items():
+            # a held-out test the baseline misses beyond the seeds' noise must improve; one the
+            # baseline already meets (the hidden mechanism barely acts there) may not get worse
+            # beyond that noise (2 se of the difference)
+            noise = 2 * math.hypot(v["error_before_se"], v["error_after_se"])
+            assert v["error_after"] < v["error_before"] + noise, (tid, v["error_before"], v["error_after"], noise)
+            if v["error_before"] > noise:
+                assert v["error_after"] < v["error_before"], (tid, v["error_before"], v["error_after"], noise)
 
 
 def test_no_effect_control(cases):

@@ -151,3 +151,45 @@ def test_input_builders():
         two_point_signature({"E50": 1.0}, {"E50": 2.0}, 0.1, 0.1, {"E50": 1.0})
     with pytest.raises(ValueError):
         noise_sigma(seeds.iloc[:1])
+
+
+def _switch_case(rng: np.random.Generator, n: int = 44) -> dict[str, np.ndarray]:
+    """Signatures like the LAMMPS hidden-cohesion case's (measured: |S| 16.5 for the Hertz switch-on,
+    0.63 per J/m² for adhesion over Hertz, cosine −0.28 between them): a parent switch H, its child C
+    (adhesion over H), and a stiffness E that points between H and H + 25 C, so that on a hidden
+    H + γC the plain ranking names E."""
+    def unit(v):
+        return v / np.linalg.norm(v)
+    h = unit(rng.normal(size=n))
+    v = rng.normal(size=n)
+    c = -0.28 * h + np.sqrt(1 - 0.28 ** 2) * unit(v - (v @ h) * h)
+    dmt = unit(16.5 * h + 25 * 0.63 * c)
+    e = unit(0.85 * dmt + np.sqrt(1 - 0.85 ** 2) * unit(rng.normal(size=n)))
+    return {"hertz": 16.5 * h, "adhesion": 0.63 * c, "stiffness": 30.0 * e, "friction": 20.0 * unit(rng.normal(size=n))}
+
+
+def test_a_switch_is_ranked_with_its_parents_switch_on():
+    """A child switch (DMT adhesion, which turns the Hertz contact on) is fitted as the parent's
+    switch-on plus its own parameter: a hidden H + γC is named the child (the plain ranking names the
+    stiffness that points between them), a parent switched on by another amount (a Hertz contact at
+    another reference pressure) or the parent alone stays the parent's.  The switch-on test is at
+    α = 0.05, so about one hidden child in 20 is refused it by chance: counted over 40 draws."""
+    rng = np.random.default_rng(2718)
+    on = {"adhesion": ("hertz", 1.0)}
+    named, plain, parent = [], [], []
+    for _ in range(40):
+        sig = _switch_case(rng)
+        gamma = rng.uniform(20.0, 35.0)
+        d = sig["hertz"] + gamma * sig["adhesion"] + rng.normal(size=44)
+        r = rank_mechanisms(d, sig, switched=on)
+        named.append(r.winner)
+        fit = next(f for f in r.fits if f.name == "adhesion")
+        assert fit.switched_on == "hertz"
+        if r.winner == "adhesion":
+            assert abs(fit.delta_theta[0] - gamma) < 4 * fit.delta_theta_se[0]
+        plain.append(rank_mechanisms(d, sig).winner)
+        a = rng.choice([rng.uniform(0.5, 0.75), rng.uniform(1.3, 1.6)])
+        parent += [rank_mechanisms(x * sig["hertz"] + rng.normal(size=44), sig, switched=on).winner for x in (a, 1.0)]
+    assert named.count("adhesion") >= 34, named
+    assert parent.count("hertz") >= 76, parent
+    assert plain.count("adhesion") < 8 and plain.count("stiffness") > 20, plain   # what the switch reading mends

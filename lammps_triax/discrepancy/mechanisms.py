@@ -106,7 +106,8 @@ class Mechanism:
     fit: tuple[str, ...] = ()            # parameters the calibration fits (default: the primary one)
     #: the candidate whose signature runs are this one's reference (None: the baseline runs): a
     #: mechanism whose switch turns another one's physics on as well (cohesion's DMT contact needs
-    #: the Hertz contact) is ranked by what it adds over that physics, so that the two stay separable
+    #: the Hertz contact) has its signature taken over that physics, so that the two stay separable,
+    #: and is ranked as its switch acts: that physics switched on plus its own change (ranking.py)
     signature_over: Optional[str] = None
 
     @property
@@ -284,7 +285,8 @@ MECHANISMS: dict[str, Mechanism] = {m.name: m for m in (
                                                "clean uniform sand shows no cohesion in a triaxial test"),),
         new_physics=True, switch=_hertz_on, signature_over="hertz_mindlin",
         note="switching it on also switches on the Hertz contact (DMT needs it), matched at the reference pressure; "
-             "its signature is the change over the Hertz contact alone (the hertz_mindlin probe)"),
+             "its signature is the change over the Hertz contact alone (the hertz_mindlin probe), ranked with "
+             "the Hertz switch-on added"),
     Mechanism(
         "particle_shape",
         "Non-spherical grains (interlocking): rigid clumps of spheres with fix rigid/small.",

@@ -28,9 +28,26 @@ Decisions (significance level ``alpha``):
    the discrepancy is real but not explained by any candidate;
 3. the winner is the significant mechanism with the highest score; the result is
    flagged ambiguous when the runner-up's residual chi2 is within ``ambiguity_chi2`` of it.
+
+**A switch that turns another candidate's physics on** (``switched``: cohesion's DMT contact is
+the Hertz contact at the study's reference pressure plus adhesion, ``Mechanism.signature_over``)
+is fitted as what it is, the parent's switch-on plus its own parameters,
+
+    d = S_p u_p + S_m dtheta + noise,   u_p = the parent's probe step (one switch-on),
+
+so its score counts the parent's part too (a hidden DMT contact is mostly its Hertz part).  It
+is significant only where both hold: its own parameters add to the parent's switch-on,
+``P(chi2_k >= |W(d - S_p u_p)|^2 - chi2_res,m) < alpha / M``, and the data take the parent at
+its switch-on, not at another amount of it: the coefficient of ``S_p`` equal to ``u_p``
+against it free, by the F test ``P(F_{1,n-k-1} >= (chi2_res,m - chi2_free) / (chi2_free /
+(n - k - 1))) >= alpha`` (the free fit's residual per degree of freedom as the noise, so that
+the curvature of a strong, nearly linear signal does not count as a wrong switch-on).  A
+hidden Hertz contact at another reference pressure (a switch-on of another size, which the
+child's parameters would otherwise absorb) fails the second test and stays the parent's.
 """
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -53,6 +70,10 @@ class MechanismFit:
     p_value: float                 # P(chi2_k >= chi2_reduction): chance that noise explains as much
     p_residual: float              # P(chi2_{n-k} >= chi2_residual): goodness of fit of the rest
     significant: bool = False
+    #: a switch fitted with its parent's switch-on (module docstring): the parent, and the
+    #: p-value of the parent's coefficient at its switch-on against it free (None otherwise)
+    switched_on: str | None = None
+    p_switch: float | None = None
 
 
 @dataclass
@@ -102,17 +123,43 @@ def _fit(name: str, dw: np.ndarray, sw: np.ndarray, chi2_d: float) -> MechanismF
         p_residual=float(stats.chi2.sf(chi2_res, n - k)) if n > k else float("nan"))
 
 
+def _switched_fit(name: str, dw: np.ndarray, sw: np.ndarray, sw_parent: np.ndarray, parent: tuple[str, float],
+                  chi2_d: float) -> MechanismFit:
+    """The fit of a switch with its parent's switch-on (module docstring): score and reduction
+    against the baseline's chi2_d, p_value of its own parameters over the switch-on alone,
+    p_switch of the switch-on's size against a free coefficient of the parent's signature."""
+    on = dw - parent[1] * sw_parent.ravel()            # the parent switched on
+    f = _fit(name, on, sw, float(on @ on))
+    both = np.column_stack([sw_parent, sw])
+    theta, *_ = np.linalg.lstsq(both, dw, rcond=None)
+    chi2_free = float((dw - both @ theta) @ (dw - both @ theta))
+    dof = len(dw) - int(np.linalg.matrix_rank(both))
+    red = max(chi2_d - f.chi2_residual, 0.0)
+    # F test: the free fit's residual per degree of freedom scales the noise, so a signal far
+    # above it (a model that is only nearly linear in its parameters) is not refused its switch
+    # for a curvature the free coefficient absorbs
+    if dof > 0 and chi2_free > 0:
+        p_switch = float(stats.f.sf(max(f.chi2_residual - chi2_free, 0.0) / (chi2_free / dof), 1, dof))
+    else:
+        p_switch = 1.0 if f.chi2_residual <= chi2_free else 0.0
+    return dataclasses.replace(f, chi2_reduction=red, score=red / chi2_d if chi2_d > 0 else 0.0,
+                               switched_on=parent[0], p_switch=p_switch)
+
+
 def rank_mechanisms(d: Sequence[float] | np.ndarray | pd.Series,
                     signatures: Mapping[str, np.ndarray | pd.Series | pd.DataFrame],
                     cov: np.ndarray | None = None, alpha: float = 0.05,
                     ambiguity_chi2: float = 4.0,
-                    feature_names: Sequence[str] | None = None) -> RankingResult:
+                    feature_names: Sequence[str] | None = None,
+                    switched: Mapping[str, tuple[str, float]] | None = None) -> RankingResult:
     """Fit every candidate signature to the discrepancy d and rank them (module docstring).
 
     ``d`` and the signatures are in noise units. If ``d`` is a Series, its index names the
     features and Series/DataFrame signatures are aligned to it. Features where d or any
     signature is not finite are dropped (for all candidates alike). ``cov`` is the noise
     covariance of d in noise units (identity by default; give it for correlated features).
+    ``switched``: candidate -> (parent candidate, the parent's switch-on step u_p) for a switch
+    that turns its parent's physics on as well (module docstring).
     """
     if not signatures:
         raise ValueError("no candidate mechanisms")
@@ -136,17 +183,21 @@ def rank_mechanisms(d: Sequence[float] | np.ndarray | pd.Series,
     dw = whiten(dv)
     chi2_d = float(dw @ dw)
     p_noise = float(stats.chi2.sf(chi2_d, n))
-    fits = [_fit(m, dw, whiten(a[ok]), chi2_d) for m, a in mats.items()]
+    switched = {m: v for m, v in (switched or {}).items() if m in mats and v[0] in mats and v[0] != m}
+    sw = {m: whiten(a[ok]) for m, a in mats.items()}
+    fits = [_switched_fit(m, dw, sw[m], sw[switched[m][0]], switched[m], chi2_d) if m in switched
+            else _fit(m, dw, sw[m], chi2_d) for m in mats]
     n_m = len(fits)
     significant = p_noise <= alpha
     for f in fits:
-        f.significant = significant and f.p_value < alpha / n_m
+        f.significant = significant and f.p_value < alpha / n_m and (f.p_switch is None or f.p_switch >= alpha)
     fits.sort(key=lambda f: f.score, reverse=True)
     sig = [f for f in fits if f.significant]
     explained = bool(sig)
     best = fits[0]
     lead = sig[0] if explained else best
-    others = [f for f in fits if f is not lead]
+    # a switch whose parent's switch-on the data reject is no alternative to the lead
+    others = [f for f in fits if f is not lead and not (f.p_switch is not None and f.p_switch < alpha)]
     runner = others[0] if others else None
     ambiguous = explained and runner is not None and \
         runner.chi2_residual - lead.chi2_residual < ambiguity_chi2
@@ -163,7 +214,8 @@ def rank_mechanisms(d: Sequence[float] | np.ndarray | pd.Series,
         text = (f"{w.name} explains {100 * w.score:.0f} % of the discrepancy "
                 f"(chi2 {chi2_d:.1f} -> {w.chi2_residual:.1f}, n = {n}; "
                 f"dtheta = {np.array2string(w.delta_theta, precision=3)} "
-                f"+- {np.array2string(w.delta_theta_se, precision=3)})")
+                f"+- {np.array2string(w.delta_theta_se, precision=3)}"
+                + (f", with {w.switched_on} switched on" if w.switched_on else "") + ")")
         if runner is not None:
             text += f"; runner-up {runner.name} {100 * runner.score:.0f} %"
         if ambiguous:

@@ -42,7 +42,8 @@ def diagnosis(study) -> dict:
                 "chi2_total": r.chi2_total, "n_features": r.n_features, "p_noise": r.p_noise,
                 "scores": r.scores,
                 "fits": [{"name": f.name, "score": f.score, "delta_theta": f.delta_theta, "se": f.delta_theta_se,
-                          "chi2_residual": f.chi2_residual, "p_value": f.p_value, "significant": f.significant}
+                          "chi2_residual": f.chi2_residual, "p_value": f.p_value, "significant": f.significant,
+                          **({"switched_on": f.switched_on, "p_switch": f.p_switch} if f.switched_on else {})}
                          for f in r.fits],
                 "dropped_features": r.dropped_features, "signature_steps": study.sig_steps,
                 "chi2_shares": [{"feature": k, **v} for k, v in chi2_shares(study.d).to_dict("index").items()]
@@ -316,7 +317,9 @@ def write_report(study, res: dict, path: Path, figs: Sequence[Path]) -> None:
               f"(p = {r['p_noise']:.2g}).", "",
               "| mechanism | explained | Δθ (fit coordinates) | ± | p |", "|---|---|---|---|---|"]
         for f in r["fits"]:
-            L.append(f"| {f['name']} | {100 * f['score']:.0f} % | {_fmt(f['delta_theta'][0])} | {_fmt(f['se'][0])} | "
+            on = (f" (with {f['switched_on']} switched on; its switch-on's size p = {_fmt(f['p_switch'], 2)})"
+                  if f.get("switched_on") else "")
+            L.append(f"| {f['name']}{on} | {100 * f['score']:.0f} % | {_fmt(f['delta_theta'][0])} | {_fmt(f['se'][0])} | "
                      f"{_fmt(f['p_value'], 2)} |")
         if r.get("selection"):
             s = r["selection"]

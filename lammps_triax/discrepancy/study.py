@@ -26,7 +26,8 @@ original ``.dat`` files) and a baseline program, :func:`run_study` runs the step
 4. **Ranking** (:meth:`Study.rank`).  :func:`~.ranking.rank_mechanisms` fits each signature to the
    discrepancy vector (weighted least squares, noise units σ_d = √(σ² (s² + 1/n_seeds) + σ_lab²))
    and names the winner with its explained fraction and the runner-up, or says "no significant
-   discrepancy" / "not explained".
+   discrepancy" / "not explained"; a switch that turns another candidate on (cohesion: Hertz) is
+   fitted with that candidate's switch-on added (:meth:`Study.switched`).
 5. **Calibration** (:meth:`Study.calibrate_path`, :mod:`.joint`).  The winner switched on and its
    parameter(s) fitted on the calibration tests with scipy (bounded Brent for one parameter,
    Nelder–Mead for more, or the ``gp`` surrogate) on the mean curve error, starting from the
@@ -360,6 +361,17 @@ class Study:
         self.sig_density = pd.Series(sig_density, dtype=float)
 
     # ----------------------------------------------------------------- 4. ranking
+    def switched(self, names) -> dict[str, tuple[str, float]]:
+        """Candidates whose switch turns another candidate's physics on (``Mechanism.signature_over``,
+        the parent off in the baseline): candidate -> (parent, the parent's probe step), which the
+        ranking fits as the parent's switch-on plus the candidate's own change (ranking.py)."""
+        out = {}
+        for name in names:
+            over = get(name).signature_over
+            if over in names and over in self.sig_steps and not get(over).is_on(self.base):
+                out[name] = (over, float(self.sig_steps[over]))
+        return out
+
     def rank(self, ranker: Optional[Callable[..., RankingResult]] = None) -> RankingResult:
         """Rank the candidates (``ranker`` defaults to :func:`~.ranking.rank_mechanisms`)."""
         ranker = ranker or rank_mechanisms
@@ -379,7 +391,7 @@ class Study:
             self.dropped += [f"feature {name}: left out, no candidate's signature runs completed for it" for name in lost]
             self.excluded, self.d = {}, d
         cov = noise_covariance(list(self.d.index), self.tests, self.sig_density, self.density_nuisance)
-        self.ranking = ranker(self.d, sigs, cov=cov, alpha=self.options.alpha)
+        self.ranking = ranker(self.d, sigs, cov=cov, alpha=self.options.alpha, switched=self.switched(sigs))
         self.ranked_signatures, self.rank_cov = sigs, cov     # the residual steps of joint.calibrate_path
         # the preview: which further candidates the baseline's discrepancy is worth by the extended
         # BIC, linearised at the baseline (the model's set comes from the re-ranked residuals)
