@@ -75,6 +75,10 @@ class MechanismFit:
     switched_on: str | None = None
     p_switch: float | None = None
 
+    def switch_refused(self, alpha: float) -> bool:
+        """Whether the data reject the parent's switch-on that this switch's fit assumes."""
+        return self.p_switch is not None and self.p_switch < alpha
+
 
 @dataclass
 class RankingResult:
@@ -190,14 +194,14 @@ def rank_mechanisms(d: Sequence[float] | np.ndarray | pd.Series,
     n_m = len(fits)
     significant = p_noise <= alpha
     for f in fits:
-        f.significant = significant and f.p_value < alpha / n_m and (f.p_switch is None or f.p_switch >= alpha)
+        f.significant = significant and f.p_value < alpha / n_m and not f.switch_refused(alpha)
     fits.sort(key=lambda f: f.score, reverse=True)
     sig = [f for f in fits if f.significant]
     explained = bool(sig)
     best = fits[0]
     lead = sig[0] if explained else best
     # a switch whose parent's switch-on the data reject is no alternative to the lead
-    others = [f for f in fits if f is not lead and not (f.p_switch is not None and f.p_switch < alpha)]
+    others = [f for f in fits if f is not lead and not f.switch_refused(alpha)]
     runner = others[0] if others else None
     ambiguous = explained and runner is not None and \
         runner.chi2_residual - lead.chi2_residual < ambiguity_chi2
