@@ -171,6 +171,10 @@ def test_a_partial_diagnosis_runs_what_it_says_and_says_so(tmp_path, stop):
     assert phi and all(x["after"] == x["before"] for x in phi)
     report = (tmp_path / "o" / "report.md").read_text()
     assert f"Partial diagnosis: stopped after the {stop}" in report
+    # both calibration tests are at 50 kPa and the rough-contact exponent is a candidate: said up front
+    assert "stiffness_exponent" in study.options.mechanisms and len({d[2] for d in DEFS if d[0] in CAL}) == 1
+    assert [c.split(":")[0] for c in res["cautions"]] == ["stiffness_exponent"]
+    assert report.index("**Cautions**") < report.index("## ") and res["cautions"][0] in report
     # a trend over a group of tests (n of E01 over p'0) is named by the group's size, not by its ids joined
     ids = [t.id for t in study.tests]
     trend = {"test": "+".join(ids), "feature": "n_E01", "measured": 0.7, "simulated": 0.2, "seed_sd": 0.01, "z": 50.0}
@@ -215,3 +219,35 @@ def test_cli_says_a_diagnosis_is_partial(monkeypatch, capsys, tmp_path):
     assert seen["stop"] == "baseline" and "partial (stopped after the baseline)" in capsys.readouterr().out
     assert main(["diagnose", str(tmp_path), "--baseline", str(tmp_path / "b.toml"), "--out", str(tmp_path / "o")]) == 0
     assert seen["stop"] is None and "partial" not in capsys.readouterr().out
+
+
+KFSDB = ROOT.parent / "shared" / "kfsdb"
+
+
+@pytest.mark.skipif(not (KFSDB / "tests.csv").exists(), reason="KFS database not found")
+def test_plan_cautions_a_pressure_exponent_calibrated_at_one_pressure(tmp_path):
+    """The rough-contact exponent m acts only through (p′0/p_ref)^m: calibration tests all at one
+    p′0 (the lab's tests.csv says TMD8, TMD13 and TMD23 are all at 200 kPa) fit it as a stiffness
+    level, which the plan says before anything runs; calibration tests at 50, 200 and 400 kPa, or
+    no pressure-only candidate, give no caution."""
+    import pandas as pd
+    lab = pd.read_csv(KFSDB / "tests.csv").set_index("test_id")["p0_nominal_kPa"]
+
+    def plan(cal, mechs):
+        r = subprocess.run([sys.executable, "-m", "lammps_triax", "diagnose", str(KFSDB), "--baseline",
+                            str(ROOT / "programs" / "diagnose" / "kfs_full.toml"), "--out", str(tmp_path / "out"),
+                            "--tests", "TMD8", "TMD11", "TMD13", "TMD15", "TMD23", "--calibrate", *cal,
+                            "--mechanisms", *mechs, "--inertial-number", "1e-3", "--plan"],
+                           capture_output=True, text=True, cwd=tmp_path, timeout=600)
+        assert r.returncode == 0, r.stderr
+        return [ln for ln in r.stdout.splitlines() if ln.startswith("Caution:")]
+
+    one = ["TMD8", "TMD13", "TMD23"]
+    assert lab[one].nunique() == 1
+    lines = plan(one, ["interparticle_friction", "stiffness_exponent"])
+    assert len(lines) == 1 and "stiffness_exponent" in lines[0] and f"p′0 = {lab['TMD8']:g} kPa" in lines[0]
+    spread = ["TMD11", "TMD15", "TMD23"]
+    assert lab[spread].nunique() == 3
+    assert plan(spread, ["interparticle_friction", "stiffness_exponent"]) == []
+    assert plan(one, ["interparticle_friction", "contact_stiffness"]) == []
+    assert not (tmp_path / "out" / "runs").exists()

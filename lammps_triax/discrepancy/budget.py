@@ -103,6 +103,7 @@ class Budget:
     particle_steps: dict = field(default_factory=dict)    # group -> [least, most]
     sets: list = field(default_factory=list)               # the largest path: mechanisms and fitted parameters per set
     jobs: int = 2
+    cautions: list = field(default_factory=list)          # what the design cannot fit (design.calibration_cautions)
 
     def total(self, i: int) -> float:
         return sum(v[i] for v in self.particle_steps.values())
@@ -118,6 +119,7 @@ class Budget:
                 "particle_steps": {g: [float(x) for x in self.particle_steps[g]] for g in GROUPS},
                 "simulations": [sum(v[0] for v in self.counts.values()), sum(v[1] for v in self.counts.values())],
                 "hours": [self.hours(0), self.hours(1)], "jobs": self.jobs, "largest_path": self.sets,
+                "cautions": list(self.cautions),
                 "cost_model": {"us_per_particle_step": US_PER_PARTICLE_STEP, "compress_steps_a_b": list(COMPRESS_STEPS),
                                "equilibrate_steps": EQUILIBRATE_STEPS, "source": SOURCE}}
 
@@ -133,6 +135,7 @@ class Budget:
         lines.append("")
         lines.append(f"Estimated wall time with {self.jobs} runs in parallel: {self.hours(0):.1f} – {self.hours(1):.1f} h "
                      f"at {US_PER_PARTICLE_STEP:g} µs per particle-step (the 2-core dev machine, {SOURCE}).")
+        lines += [f"Caution: {c}." for c in self.cautions]
         return "\n".join(lines)
 
 
@@ -208,7 +211,7 @@ def study_budget(study, jobs: Optional[int] = None) -> Budget:
     # re-matching (Options.rematch): at most two lookups per set, at its calibration's start and its fitted values
     least = group_counts(o, tests, [], 0, 0)
     most = group_counts(o, tests, [k for _, k in sets], len(sets), 2 * len(sets) if o.rematch else 0)
-    b = Budget(jobs=jobs or o.jobs)
+    b = Budget(jobs=jobs or o.jobs, cautions=list(study.cautions))
     b.counts = {g: [least[g], most[g]] for g in GROUPS}
     a, e = COMPRESS_STEPS
     per_prep = n * (a * n ** e + EQUILIBRATE_STEPS)

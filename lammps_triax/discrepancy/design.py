@@ -80,6 +80,24 @@ def default_calibration(plans: Sequence[PlannedTest]) -> list[str]:
     return [t.id for t in dr if abs(t.p0_kPa - CALIBRATION_P0_KPA) == best]
 
 
+def calibration_cautions(plans: Sequence[PlannedTest], mechanisms: Sequence[str], p_ref_Pa: float) -> list[str]:
+    """What the calibration subset of ``plans`` cannot fit, one line each: a candidate whose
+    parameters change the pressure dependence only (``Mechanism.pressure_only``: the rough-contact
+    exponent m, with the modulus Ec (p′0/p_ref)^m) fitted on tests that are all at one p′0 sees m
+    only as the factor (p′0/p_ref)^m there, a stiffness level: the exponent is fitted by nothing."""
+    from lammps_triax.discrepancy.mechanisms import get
+    p0s = sorted({t.p0_kPa for t in plans if t.role == "calibration"})
+    if len(p0s) != 1:
+        return []
+    out = []
+    for name in mechanisms:
+        if get(name).pressure_only:
+            out.append(f"{name}: every calibration test is at p′0 = {p0s[0]:g} kPa, where its parameters act only as "
+                       f"the stiffness factor (p′0/p_ref)^m (p_ref {p_ref_Pa / 1e3:.4g} kPa): its pressure exponent "
+                       "is not identified by the calibration (give calibration tests at two pressures or more)")
+    return out
+
+
 def prep_stages(base: RunSpec) -> tuple:
     """New preparation stages for a measured test: the compression and re-equilibration of ``base``
     (defaults where it has none) at the sample's p0 (``p`` unset); model.specs.preparation_stages

@@ -109,6 +109,9 @@ class Mechanism:
     #: the Hertz contact) has its signature taken over that physics, so that the two stay separable,
     #: and is ranked as its switch acts: that physics switched on plus its own change (ranking.py)
     signature_over: Optional[str] = None
+    #: the parameters change the pressure dependence only (the modulus at the reference pressure
+    #: kept): calibration tests at one p′0 see them only as a level factor, not as what they are
+    pressure_only: bool = False
 
     @property
     def primary(self) -> Parameter:
@@ -268,7 +271,7 @@ MECHANISMS: dict[str, Mechanism] = {m.name: m for m in (
                    source="contact stiffness ∝ Fn^m: m = 1/3 for smooth Hertz spheres, m → 1 for rough surfaces "
                           "with exponentially distributed asperity heights (Greenwood & Williamson 1966, Proc. R. "
                           "Soc. A 295: 300-319); Yimsiri & Soga 2000, Géotechnique 50: 559-571"),),
-        new_physics=True, switch=_stiffness_ref,
+        new_physics=True, switch=_stiffness_ref, pressure_only=True,
         note="the switch sets the reference pressure stiffness_p_ref to the study's (the geometric mean p′0)"),
     Mechanism(
         "viscous_damping",

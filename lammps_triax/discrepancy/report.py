@@ -98,6 +98,7 @@ def diagnosis(study) -> dict:
         "options": dataclasses.asdict(study.options),
         "failures": study.failures,
         "dropped": study.dropped,
+        "cautions": list(study.cautions),
         "timings_s": study.timings,
         "simulations": study.simulations.record(),
         "targets": study_targets(study) if study.noise is not None else [],
@@ -286,6 +287,8 @@ def write_report(study, res: dict, path: Path, figs: Sequence[Path]) -> None:
               + ("no signature run, no cause ranked, " if res["stopped_after"] == "baseline" else "")
               + "nothing calibrated; every 'after' below is the baseline's. The same command without "
               "`--stop-after` continues from these runs.", ""]
+    if res.get("cautions"):
+        L += ["**Cautions** (the design, said before any run):", ""] + [f"- {c}" for c in res["cautions"]] + [""]
     r = res["ranking"]
     L += [f"{cause_line(res)} — {r['decision'] if r else ''}", ""]
     if res["gain"] is not None:

@@ -67,7 +67,8 @@ from lammps_triax.discrepancy import discrepancies as D, joint
 from lammps_triax.discrepancy.budget import Counts, group_of, run_seconds, status_of
 from lammps_triax.discrepancy.checks import validate_options
 from lammps_triax.discrepancy.curves import curve_error, curve_features, model_error, rank_feature_names
-from lammps_triax.discrepancy.design import PlannedTest, Simulate, baseline_spec, plan_tests, shear_rate, spec_for_test, sweep_simulate
+from lammps_triax.discrepancy.design import (PlannedTest, Simulate, baseline_spec, calibration_cautions, plan_tests,
+                                             shear_rate, spec_for_test, sweep_simulate)
 from lammps_triax.discrepancy.features import curve_from_history
 from lammps_triax.discrepancy.gain import HeldOutTest, SeedMeanError, held_out_gain
 from lammps_triax.discrepancy.matching import DensityLookup, density_lookups, match_tests, per_specimen_mu, prepared_void_ratio
@@ -109,6 +110,8 @@ class Study:
         self.tests: list[PlannedTest] = plan_tests(tests, o.max_strain, o.calibrate)
         p0s = sorted({t.p0_kPa for t in self.tests})
         self.ctx = Context(p_ref=o.p_ref or 1e3 * float(np.exp(np.mean(np.log(p0s)))))
+        #: what the calibration subset cannot fit (design.calibration_cautions), said before any run
+        self.cautions: list[str] = calibration_cautions(self.tests, o.mechanisms, self.ctx.p_ref)
         self.rate = {k: shear_rate(base, k, o.rate) for k in ("drained", "undrained")}
         self.timings: dict[str, float] = {}
         self.lookups: dict[float, DensityLookup] = {}
@@ -475,6 +478,8 @@ def _run_study(measured, baseline, out, options: Options, ranker, log, simulate)
     tests = validate_options(measured, baseline, out, options)     # every input, before any simulation
     study = Study(tests, base, out, options, log=log, simulate=simulate)
     log(f"diagnose: {len(study.tests)} tests, seeds {list(study.options.seeds)}, matching {study.options.matching}")
+    for line in study.cautions:
+        log(f"  caution: {line}")
     study.match_densities()
     log("  matched μ_prep: " + ", ".join(f"{t.id} {t.mu_prep:g}" for t in study.tests))
     study.baseline()
