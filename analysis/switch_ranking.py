@@ -1,0 +1,91 @@
+"""Ranking of a switch with its parent's switch-on, on the LAMMPS hidden-effect cases.
+
+Cohesion's DMT contact is the Hertz contact at the study's reference pressure plus adhesion;
+its signature is taken over the Hertz probe.  Fitted alone, that signature leaves the Hertz part
+of a hidden DMT contact to the other candidates.  ``ranking.rank_mechanisms(switched=...)`` fits it
+as the Hertz switch-on plus adhesion, with two tests (the adhesion adds, and the data take Hertz
+at its switch-on).  This study ranks each LAMMPS hidden-effect case of
+``tests/test_hidden_effect.py`` (the same draws, runs and options, stopped after the ranking) both
+ways, from the same discrepancy vector, signatures and noise covariance:
+
+    python3 analysis/switch_ranking.py --runs runs/hidden --out analysis/results/switch_ranking
+
+writes ``rankings.csv`` (per case and reading: winner, runner-up, every candidate's explained
+fraction; for the switched cohesion its p-values) and ``rankings.md``.  Run folders are reused
+from ``--runs`` (``LAMMPS_TRIAX_HIDDEN_RUNS`` of the tests, if set there, is the same folder).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))          # the hidden-effect cases' set-up
+
+CASES = ("cohesion", "hertz_mindlin", "contact_stiffness", "interparticle_friction", "rolling_resistance",
+         "contact_stiffness+interparticle_friction", "viscous_damping", None)
+
+
+def case_study(hidden, root: Path, runs: Path):
+    import test_hidden_effect as H
+    from lammps_triax.discrepancy import mechanisms as M
+    from lammps_triax.discrepancy.study import run_study
+    from lammps_triax.discrepancy.synthetic import generate, write_measured
+    key = hidden or "none"
+    rng = np.random.default_rng(H.seed_of(hidden))
+    model = H.BASE
+    if hidden is not None:
+        for name in H.PAIRS.get(hidden, (hidden,)):
+            model = M.get(name).apply(model, H.draw(name, rng), H.CTX)
+    tests = generate(model, H.definitions(), root / "gen" / key, rate=H.RATE, rng=rng, noise=H.NOISE,
+                     limit_mus=(H.GRID[0], H.GRID[-1]), jobs=2, runs_dir=runs)
+    folder = write_measured(root / "measured" / key, tests)
+    opts = dataclasses.replace(H.options(figures=False, max_mechanisms=H.MAX_MECHANISMS.get(hidden, 2),
+                                         rematch=hidden in H.REMATCH), runs_dir=str(runs), stop_after="ranking")
+    return run_study(folder, H.BASE, root / "out" / key, opts, log=lambda *a: None)
+
+
+def rows_of(hidden, study) -> list[dict]:
+    from lammps_triax.discrepancy.ranking import rank_mechanisms
+    sigs = study.ranked_signatures
+    out = []
+    for reading, switched in (("plain", None), ("switched", study.switched(list(sigs)))):
+        r = rank_mechanisms(study.d, sigs, cov=study.rank_cov, alpha=study.options.alpha, switched=switched)
+        row = {"hidden": hidden or "none", "reading": reading, "chi2": round(r.chi2_total, 1), "n": r.n_features,
+               "winner": r.winner or "none", "runner_up": r.runner_up or ""}
+        row.update({f"explained_{f.name}": round(f.score, 3) for f in r.fits})
+        coh = next((f for f in r.fits if f.name == "cohesion"), None)
+        if coh is not None and coh.switched_on:
+            row.update(cohesion_p_adds=float(f"{coh.p_value:.3g}"), cohesion_p_switch=float(f"{coh.p_switch:.3g}"))
+        out.append(row)
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=Path, default=ROOT / "runs" / "hidden")
+    ap.add_argument("--work", type=Path, default=ROOT / "runs" / "switch_ranking")
+    ap.add_argument("--out", type=Path, default=ROOT / "analysis" / "results" / "switch_ranking")
+    a = ap.parse_args(argv)
+    rows = []
+    for hidden in CASES:
+        rows += rows_of(hidden, case_study(hidden, a.work, a.runs))
+        print(rows[-2]["hidden"], rows[-2]["winner"], "->", rows[-1]["winner"], flush=True)
+    df = pd.DataFrame(rows)
+    a.out.mkdir(parents=True, exist_ok=True)
+    df.to_csv(a.out / "rankings.csv", index=False)
+    cols = ["hidden", "reading", "chi2", "winner", "runner_up", "explained_cohesion", "cohesion_p_adds", "cohesion_p_switch"]
+    t = df[[c for c in cols if c in df]].astype(object).fillna("")
+    lines = ["| " + " | ".join(t.columns) + " |", "|" + "---|" * len(t.columns)]
+    lines += ["| " + " | ".join(str(v) for v in r) + " |" for r in t.itertuples(index=False)]
+    (a.out / "rankings.md").write_text("\n".join(lines) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
