@@ -82,19 +82,23 @@ def default_calibration(plans: Sequence[PlannedTest]) -> list[str]:
 
 def calibration_cautions(plans: Sequence[PlannedTest], mechanisms: Sequence[str], p_ref_Pa: float) -> list[str]:
     """What the calibration subset of ``plans`` cannot fit, one line each: a candidate whose
-    parameters change the pressure dependence only (``Mechanism.pressure_only``: the rough-contact
-    exponent m, with the modulus Ec (p′0/p_ref)^m) fitted on tests that are all at one p′0 sees m
-    only as the factor (p′0/p_ref)^m there, a stiffness level: the exponent is fitted by nothing."""
+    parameters change the pressure dependence only (``Mechanism.pressure_only``; e.g. the
+    rough-contact exponent m, modulus Ec (p′0/p_ref)^m) fitted on tests that are all at one p′0
+    sees them only through p′0/p_ref there, as one stiffness factor (for m: (p′0/p_ref)^m): the
+    pressure dependence is fitted by nothing."""
     from lammps_triax.discrepancy.mechanisms import get
     p0s = sorted({t.p0_kPa for t in plans if t.role == "calibration"})
     if len(p0s) != 1:
         return []
     out = []
     for name in mechanisms:
-        if get(name).pressure_only:
-            out.append(f"{name}: every calibration test is at p′0 = {p0s[0]:g} kPa, where its parameters act only as "
-                       f"the stiffness factor (p′0/p_ref)^m (p_ref {p_ref_Pa / 1e3:.4g} kPa): its pressure exponent "
-                       "is not identified by the calibration (give calibration tests at two pressures or more)")
+        m = get(name)
+        if m.pressure_only:
+            sym = ", ".join(q.symbol for q in m.fitted)
+            out.append(f"{name}: every calibration test is at p′0 = {p0s[0]:g} kPa, where {sym} acts only through "
+                       f"p′0/p_ref = {p0s[0] / (p_ref_Pa / 1e3):.3g} (p_ref {p_ref_Pa / 1e3:.4g} kPa), as one factor "
+                       "on the stiffness: what it does to the pressure dependence is not identified by the calibration "
+                       "(give calibration tests at two pressures or more)")
     return out
 
 
