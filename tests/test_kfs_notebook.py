@@ -42,3 +42,40 @@ def test_kfs_discrepancy_notebook_reduced(tmp_path):
             assert sum(v["weight"] for v in summary["held_out"].values()) == pytest.approx(1)
         assert (out / "figures" / "gain.png").exists()
     assert (out / "report.md").exists() and (out / "figures" / "overlay_TMU6.png").exists()
+
+
+def test_full_mode_is_the_readmes_command():
+    """The notebook's full mode and the command in analysis/results/kfs_full/README.md are one
+    study: the same tests, calibration tests, candidates, seeds, inertial number, re-matching and
+    largest set (a notebook without --rematch was a different study)."""
+    import ast
+    import shlex
+    text = (ROOT / "analysis" / "results" / "kfs_full" / "README.md").read_text().splitlines()
+    i = next(k for k, ln in enumerate(text) if ln.strip().startswith("lammps-triax diagnose"))
+    cmd = ""
+    for ln in text[i:]:
+        cmd += ln.strip().rstrip("\\") + " "
+        if not ln.rstrip().endswith("\\"):
+            break
+    argv = shlex.split(cmd)
+
+    def values(flag):
+        k = argv.index(flag)
+        out = []
+        for a in argv[k + 1:]:
+            if a.startswith("--"):
+                break
+            out.append(a)
+        return out
+    nb = json.loads((ROOT / "analysis" / "kfs_discrepancy.ipynb").read_text())
+    src = next("".join(c["source"]) for c in nb["cells"] if c["cell_type"] == "code" and "MODES = {" in "".join(c["source"]))
+    node = next(n for n in ast.parse(src).body if isinstance(n, ast.Assign) and n.targets[0].id == "MODES")
+    full = eval(compile(ast.Expression(node.value), "MODES", "eval"), {})["full"]
+    assert full["tests"] == values("--tests")
+    assert full["calibrate"] == values("--calibrate")
+    assert full["mechanisms"] == values("--mechanisms")
+    assert full["inertial_number"] == float(values("--inertial-number")[0])
+    assert list(full["signature_seeds"]) == [int(s) for s in values("--signature-seeds")]
+    assert full.get("rematch", False) == ("--rematch" in argv)
+    assert full.get("max_mechanisms", 3) == (int(values("--max-mechanisms")[0]) if "--max-mechanisms" in argv else 3)
+    assert full["program"] == Path(values("--baseline")[0]).name
