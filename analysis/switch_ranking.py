@@ -17,7 +17,6 @@ from ``--runs`` (``LAMMPS_TRIAX_HIDDEN_RUNS`` of the tests, if set there, is the
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 from pathlib import Path
 
@@ -33,21 +32,7 @@ CASES = ("cohesion", "hertz_mindlin", "contact_stiffness", "interparticle_fricti
 
 def case_study(hidden, root: Path, runs: Path):
     import test_hidden_effect as H
-    from lammps_triax.discrepancy import mechanisms as M
-    from lammps_triax.discrepancy.study import run_study
-    from lammps_triax.discrepancy.synthetic import generate, write_measured
-    key = hidden or "none"
-    rng = np.random.default_rng(H.seed_of(hidden))
-    model = H.BASE
-    if hidden is not None:
-        for name in H.PAIRS.get(hidden, (hidden,)):
-            model = M.get(name).apply(model, H.draw(name, rng), H.CTX)
-    tests = generate(model, H.definitions(), root / "gen" / key, rate=H.RATE, rng=rng, noise=H.NOISE,
-                     limit_mus=(H.GRID[0], H.GRID[-1]), jobs=2, runs_dir=runs)
-    folder = write_measured(root / "measured" / key, tests)
-    opts = dataclasses.replace(H.options(figures=False, max_mechanisms=H.MAX_MECHANISMS.get(hidden, 2),
-                                         rematch=hidden in H.REMATCH), runs_dir=str(runs), stop_after="ranking")
-    return run_study(folder, H.BASE, root / "out" / key, opts, log=lambda *a: None)
+    return H.make_case(hidden, root, runs, figures=False, stop_after="ranking")[1]
 
 
 def rows_of(hidden, study) -> list[dict]:

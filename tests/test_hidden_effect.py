@@ -127,6 +127,28 @@ def seed_of(hidden) -> int:
     return 20240 + sorted(DRAWS).index(hidden)
 
 
+def make_case(hidden, root: Path, runs: Path, **option_changes):
+    """One case, end to end: the synthetic lab data of ``hidden`` (a mechanism, a pair of PAIRS or
+    None; drawn with the case's own seed, so a case does not depend on which others ran) and the
+    study of them from BASE, with ``options`` changed by ``option_changes`` (``stop_after``, ...).
+    The one set-up of these tests and ``analysis/switch_ranking.py``.  Returns (the hidden
+    values, the study)."""
+    key = hidden or "none"
+    rng = np.random.default_rng(seed_of(hidden))
+    model, value = BASE, None
+    if hidden is not None:
+        value = {}
+        for name in PAIRS.get(hidden, (hidden,)):
+            value[name] = draw(name, rng)
+            model = M.get(name).apply(model, value[name], CTX)
+    tests = generate(model, definitions(), root / "gen" / key, rate=RATE, rng=rng,
+                     noise=NOISE, limit_mus=(GRID[0], GRID[-1]), jobs=2, runs_dir=runs)
+    folder = write_measured(root / "measured" / key, tests)
+    opts = dataclasses.replace(options(figures=hidden == CI[0], max_mechanisms=MAX_MECHANISMS.get(hidden, 2),
+                                       rematch=hidden in REMATCH), runs_dir=str(runs), **option_changes)
+    return value, run_study(folder, BASE, root / "out" / key, opts, log=lambda *a: None)
+
+
 class Cases:
     """Each case (hidden mechanism or None) computed once per session; all share one runs folder."""
 
@@ -140,26 +162,12 @@ class Cases:
         if hidden in self.done:
             return self.done[hidden]
         t0 = time.perf_counter()
-        key = hidden or "none"
-        rng = np.random.default_rng(seed_of(hidden))
-        model, value = BASE, None
-        if hidden is not None:
-            value = {}
-            for name in PAIRS.get(hidden, (hidden,)):
-                value[name] = draw(name, rng)
-                model = M.get(name).apply(model, value[name], CTX)
-        runs = self.runs
-        tests = generate(model, definitions(), self.root / "gen" / key, rate=RATE, rng=rng,
-                         noise=NOISE, limit_mus=(GRID[0], GRID[-1]), jobs=2, runs_dir=runs)
-        folder = write_measured(self.root / "measured" / key, tests)
-        opts = dataclasses.replace(options(figures=hidden == CI[0], max_mechanisms=MAX_MECHANISMS.get(hidden, 2),
-                                           rematch=hidden in REMATCH), runs_dir=str(runs))
-        study = run_study(folder, BASE, self.root / "out" / key, opts, log=lambda *a: None)
+        value, study = make_case(hidden, self.root, self.runs)
         res = study.res
         g = res["gain"]
         gain = "–" if g is None else f"{g['mean']:.3f} [{g['lower95']:.3f}, {g['upper95']:.3f}] (unweighted {g['unweighted']:.3f})"
         sel = (res["ranking"] or {}).get("selection") or {}
-        print(f"\nhidden {key} = {value}: {res['ranking']['decision']}; selection {sel.get('description')}; "
+        print(f"\nhidden {hidden or 'none'} = {value}: {res['ranking']['decision']}; selection {sel.get('description')}; "
               f"fitted {res['fitted_parameters']}; gain {gain}; "
               f"{time.perf_counter() - t0:.0f} s")
         self.done[hidden] = (value, study)
