@@ -131,8 +131,8 @@ def make_case(hidden, root: Path, runs: Path, **option_changes):
     """One case, end to end: the synthetic lab data of ``hidden`` (a mechanism, a pair of PAIRS or
     None; drawn with the case's own seed, so a case does not depend on which others ran) and the
     study of them from BASE, with ``options`` changed by ``option_changes`` (``stop_after``, ...).
-    The one set-up of these tests and ``analysis/switch_ranking.py``.  Returns (the hidden
-    values, the study)."""
+    The one set-up of these tests, ``analysis/switch_ranking.py`` and
+    ``analysis/held_out_checks.py``.  Returns (the hidden values, the study)."""
     key = hidden or "none"
     rng = np.random.default_rng(seed_of(hidden))
     model, value = BASE, None
@@ -183,6 +183,17 @@ def verdict(res: dict, hidden) -> list[str]:
     return check_verdict(res, hidden, MIN_GAIN)
 
 
+def held_out_check(v: dict) -> tuple[bool, bool, float]:
+    """The per-test held-out check, on one test's entry of ``res["held_out"]["per_test"]``: a test
+    the baseline misses beyond the seeds' noise (error before > 2 se of the difference) must
+    improve; one the baseline already meets (the hidden mechanism barely acts there) may not get
+    worse beyond that noise.  Returns (must improve, holds, the noise)."""
+    noise = 2 * math.hypot(v["error_before_se"], v["error_after_se"])
+    must_improve = v["error_before"] > noise
+    holds = v["error_after"] < (v["error_before"] if must_improve else v["error_before"] + noise)
+    return must_improve, holds, noise
+
+
 def _check(cases, hidden):
     value, study = cases.get(hidden)
     res = study.res
@@ -195,13 +206,20 @@ def _check(cases, hidden):
         assert cal["objective_after"] <= cal["objective_before"]
         assert set(res["held_out_tests"]) == {d.id for d in definitions() if d.p0_kPa == P0S[1]}
         for tid, v in res["held_out"]["per_test"].items():
-            # a held-out test the baseline misses beyond the seeds' noise must improve; one the
-            # baseline already meets (the hidden mechanism barely acts there) may not get worse
-            # beyond that noise (2 se of the difference)
-            noise = 2 * math.hypot(v["error_before_se"], v["error_after_se"])
-            assert v["error_after"] < v["error_before"] + noise, (tid, v["error_before"], v["error_after"], noise)
-            if v["error_before"] > noise:
-                assert v["error_after"] < v["error_before"], (tid, v["error_before"], v["error_after"], noise)
+            must_improve, holds, noise = held_out_check(v)
+            assert holds, (tid, "must improve" if must_improve else "got worse", v["error_before"], v["error_after"], noise)
+
+
+def test_held_out_check_has_two_branches():
+    """The per-test check on made-up entries: a miss beyond the noise must shrink; a test already
+    met may move within the noise, not beyond it."""
+    def entry(before, after, se=0.01):
+        return {"error_before": before, "error_after": after, "error_before_se": se, "error_after_se": se}
+    noise = 2 * math.hypot(0.01, 0.01)
+    assert held_out_check(entry(0.30, 0.10)) == (True, True, noise)
+    assert held_out_check(entry(0.30, 0.31)) == (True, False, noise)      # a miss that got worse
+    assert held_out_check(entry(0.02, 0.03)) == (False, True, noise)      # met, moved within the noise
+    assert held_out_check(entry(0.02, 0.02 + noise + 1e-6)) == (False, False, noise)
 
 
 def test_no_effect_control(cases):
