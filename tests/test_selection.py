@@ -91,3 +91,35 @@ def test_bad_inputs_are_one_line_errors():
         forward_select(pd.Series([1.0, 2.0]), {"a": pd.Series([1.0, 0.0])}, start=("b",))
     with pytest.raises(ValueError, match="does not match"):
         forward_select(np.ones(3), {"a": np.ones(4)})
+
+
+def test_a_switch_enters_a_set_without_its_parent_with_the_parents_switch_on():
+    """A switch (cohesion: the Hertz contact plus adhesion) added to a set without its parent
+    brings the parent's switch-on u_h S_hertz with it.  Data made of that switch-on plus adhesion
+    (a hidden DMT contact) are then credited to cohesion, where the plain column loses them to
+    Hertz; data with the adhesion alone (no switch-on in them) are not, where the plain column
+    takes them.  With the parent already in the set, nothing changes."""
+    draws, dmt_sw, dmt_plain, adh_sw, adh_plain, same = 40, 0, 0, 0, 0, 0
+    for k in range(draws):
+        rng = np.random.default_rng(3000 + k)
+        sig = signatures(rng)
+        u = rng.uniform(2.0, 3.0)
+        coh = rng.uniform(0.5, 1.0) * rng.choice([-1, 1])
+        base = rng.uniform(1.0, 2.0) * sig["friction"] + rng.normal(size=N)
+        switched = {"cohesion": ("hertz", u)}
+        dmt = base + u * sig["hertz"] + coh * sig["cohesion"]
+        adh = base + coh * sig["cohesion"]
+
+        def adds_cohesion(d, **kw):
+            return "cohesion" in forward_select(d, sig, start=("friction",), max_mechanisms=2, **kw).selected
+        dmt_sw += adds_cohesion(dmt, switched=switched)
+        dmt_plain += adds_cohesion(dmt)
+        adh_sw += adds_cohesion(adh, switched=switched)
+        adh_plain += adds_cohesion(adh)
+        with_parent = forward_select(dmt, sig, start=("hertz",), switched=switched)
+        plain = forward_select(dmt, sig, start=("hertz",))
+        same += with_parent.selected == plain.selected and with_parent.final.chi2 == plain.final.chi2
+    # measured on these draws: 39, 0, 0, 37 and 40 of 40
+    assert dmt_sw >= 0.9 * draws and dmt_plain <= 0.1 * draws, (dmt_sw, dmt_plain)
+    assert adh_sw <= 0.1 * draws and adh_plain >= 0.8 * draws, (adh_sw, adh_plain)
+    assert same == draws

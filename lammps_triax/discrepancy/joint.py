@@ -261,7 +261,7 @@ def residual_selection(study, entry: dict):
     if not set(sigs) - set(names) or not set(names) <= set(sigs):
         return None
     return forward_select(residual_vector(study, entry), sigs, cov=study.rank_cov, start=names,
-                          max_mechanisms=len(names) + 1)
+                          max_mechanisms=len(names) + 1, switched=study.switched(sigs))
 
 
 def objective_noise(study, a: dict, b: dict) -> float:

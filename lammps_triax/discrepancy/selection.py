@@ -25,6 +25,18 @@ Candidates whose criterion after adding them lies within ``separable`` (default 
 more than a bare mention" on Kass & Raftery's scale) of the best one's are *not separable* by
 these features: the step reports them as a group, and the caller must not name one of them
 alone as the cause.
+
+**A switch that turns its parent's physics on** (``switched``, as in :mod:`.ranking`: cohesion's
+DMT contact is the Hertz contact plus adhesion, its signature taken over the Hertz probe) enters
+a set without its parent as what adding it does to the model, the parent's switch-on plus its
+own parameters:
+
+    χ²_A = |W (d − S_p u_p − S_A δθ)|²    (p the parent, u_p its switch-on step, p ∉ A),
+
+with k_A counting the free columns only (the switch-on has no free coefficient).  In a set that
+holds the parent as well, the parent's column is free and there is no offset.  So a residual
+that does not take the parent's switch-on does not take the switch either, and one that is
+mostly the parent's switch-on is credited to the switch only where its own columns add to it.
 """
 from __future__ import annotations
 
@@ -98,8 +110,13 @@ class SelectionResult:
         return "; ".join(parts)
 
 
-def _fit(combo: tuple[str, ...], dw: np.ndarray, sw: Mapping[str, np.ndarray], n: int) -> Combination:
+def _fit(combo: tuple[str, ...], dw: np.ndarray, sw: Mapping[str, np.ndarray], n: int,
+         switched: Mapping[str, tuple[str, float]] | None = None) -> Combination:
     prior = 2.0 * math.log(math.comb(len(sw), len(combo)))
+    for m in combo:        # a switch without its parent in the set: the parent's switch-on, fixed
+        parent = (switched or {}).get(m)
+        if parent is not None and parent[0] not in combo:
+            dw = dw - parent[1] * sw[parent[0]].ravel()
     if not combo:
         chi2 = float(dw @ dw)
         return Combination((), 0, chi2, chi2 + prior, {}, {})
@@ -119,12 +136,15 @@ def _fit(combo: tuple[str, ...], dw: np.ndarray, sw: Mapping[str, np.ndarray], n
 
 def forward_select(d, signatures: Mapping[str, object], cov: np.ndarray | None = None,
                    start: Sequence[str] = (), max_mechanisms: int = 3, separable: float = 2.0,
-                   feature_names: Sequence[str] | None = None) -> SelectionResult:
+                   feature_names: Sequence[str] | None = None,
+                   switched: Mapping[str, tuple[str, float]] | None = None) -> SelectionResult:
     """Add mechanisms one at a time while the extended BIC falls (module docstring).
 
     ``d`` and the signatures are in noise units as for :func:`.ranking.rank_mechanisms`;
     ``start`` is the set already chosen (e.g. the ranking's winner), kept whatever its BIC.
     Features where d or any signature is not finite are dropped for all candidates alike.
+    ``switched``: candidate -> (parent, the parent's switch-on step), as for the ranking; a
+    pair whose parent has no signature here is fitted plainly.
     """
     if not signatures:
         raise SpecError("no candidate mechanisms")
@@ -145,14 +165,15 @@ def forward_select(d, signatures: Mapping[str, object], cov: np.ndarray | None =
 
     dw = whiten(dv[ok])
     sw = {m: whiten(a[ok]) for m, a in mats.items()}
+    switched = {m: v for m, v in (switched or {}).items() if m in sw and v[0] in sw and v[0] != m}
     chosen = tuple(start)
-    current = first = _fit(chosen, dw, sw, n)
+    current = first = _fit(chosen, dw, sw, n, switched)
     steps = []
     while len(chosen) < max_mechanisms:
         left = [m for m in signatures if m not in chosen]
         if not left:
             break
-        tried = tuple(sorted((_fit(chosen + (m,), dw, sw, n) for m in left), key=lambda c: c.bic))
+        tried = tuple(sorted((_fit(chosen + (m,), dw, sw, n, switched) for m in left), key=lambda c: c.bic))
         best = tried[0]
         dbic = best.bic - current.bic
         close = tuple(c.mechanisms[-1] for c in tried if c.bic - best.bic < separable)

@@ -394,11 +394,12 @@ class Study:
             self.dropped += [f"feature {name}: left out, no candidate's signature runs completed for it" for name in lost]
             self.excluded, self.d = {}, d
         cov = noise_covariance(list(self.d.index), self.tests, self.sig_density, self.density_nuisance)
-        self.ranking = ranker(self.d, sigs, cov=cov, alpha=self.options.alpha, switched=self.switched(sigs))
+        switched = self.switched(sigs)
+        self.ranking = ranker(self.d, sigs, cov=cov, alpha=self.options.alpha, switched=switched)
         self.ranked_signatures, self.rank_cov = sigs, cov     # the residual steps of joint.calibrate_path
         # the preview: which further candidates the baseline's discrepancy is worth by the extended
         # BIC, linearised at the baseline (the model's set comes from the re-ranked residuals)
-        self.selection = forward_select(self.d, sigs, cov=cov, start=(self.ranking.winner,)) \
+        self.selection = forward_select(self.d, sigs, cov=cov, start=(self.ranking.winner,), switched=switched) \
             if self.ranking.winner in sigs else None
         return self.ranking
 
