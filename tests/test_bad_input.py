@@ -148,6 +148,8 @@ DIAGNOSE = [
     (["--tests"], "--tests: give at least one test id"),
     (["--calibrate", "TMX"], "calibration test 'TMX' unknown"),
     (["--calibrate", "TMD1", "TMU1"], "leave at least one out for the held-out gain"),
+    (["--target-tests", "TMX"], "target test 'TMX' unknown"),
+    (["--target-tests", "TMU1"], "--target-tests TMU1: undrained"),
     (["--mechanisms", "frictoin"], "mechanism 'frictoin' unknown"),
     (["--mechanisms", "particle_shape"], "mechanism 'particle_shape' cannot be run"),
     (["--seeds", "1"], "--seeds 1: give at least two different seeds"),
@@ -159,7 +161,8 @@ DIAGNOSE = [
 ]
 
 
-@failure_mode("`diagnose` with unknown test or calibration ids, an empty --tests, unknown or non-runnable mechanisms, one seed, "
+@failure_mode("`diagnose` with unknown test or calibration ids, unknown or undrained --target-tests, an empty --tests, "
+              "unknown or non-runnable mechanisms, one seed, "
               "a negative --max-strain or --rate, an --mu-grid that cannot bracket, --jobs 0",
               "one line naming the argument (with 'did you mean' for ids), exit 2, before the first compression")
 @pytest.mark.parametrize("args,msg", DIAGNOSE, ids=[a[0][0].lstrip("-") + str(i) for i, a in enumerate(DIAGNOSE)])

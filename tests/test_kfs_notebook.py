@@ -46,8 +46,8 @@ def test_kfs_discrepancy_notebook_reduced(tmp_path):
 
 def test_full_mode_is_the_readmes_command():
     """The notebook's full mode and the command in analysis/results/kfs_full/README.md are one
-    study: the same tests, calibration tests, candidates, seeds, inertial number, re-matching and
-    largest set (a notebook without --rematch was a different study)."""
+    study: the same tests, calibration tests, target tests, candidates, seeds, inertial number,
+    re-matching and largest set (a notebook without --rematch was a different study)."""
     import ast
     import shlex
     text = (ROOT / "analysis" / "results" / "kfs_full" / "README.md").read_text().splitlines()
@@ -78,4 +78,5 @@ def test_full_mode_is_the_readmes_command():
     assert list(full["signature_seeds"]) == [int(s) for s in values("--signature-seeds")]
     assert full.get("rematch", False) == ("--rematch" in argv)
     assert full.get("max_mechanisms", 3) == (int(values("--max-mechanisms")[0]) if "--max-mechanisms" in argv else 3)
+    assert full.get("target_tests") == (values("--target-tests") if "--target-tests" in argv else None)
     assert full["program"] == Path(values("--baseline")[0]).name

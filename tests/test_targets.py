@@ -95,3 +95,32 @@ def test_targets_are_the_runs_the_study_ended_with(study):
     assert n["before"] == pytest.approx(np.polyfit(np.log(p0), np.log(E), 1)[0], rel=1e-9)
     assert n["met"] == (abs(n["after"] - n["lab"]) <= T.N_TOL)
     assert "Targets" in (Path(study.out) / "report.md").read_text()
+
+
+def test_target_tests_may_be_held_out_tests(study, tmp_path):
+    """``Options.target_tests`` names the friction-angle targets' tests apart from the calibration
+    (the KFS study's targets TMD8/13/23, calibrated at three pressures): a held-out target test is
+    held to its held-out runs (every seed) of the calibrated model; a test that is not a drained
+    one of the study is a one-line error before anything runs."""
+    import dataclasses
+
+    from lammps_triax.discrepancy.study import Study
+    from lammps_triax.model.validation import SpecError
+    saved = study.options
+    try:
+        study.options = dataclasses.replace(saved, target_tests=["SYN-dense-400"])
+        tg = {x["name"]: x for x in T.study_targets(study)}
+    finally:
+        study.options = saved
+    assert [k for k in tg if "friction angle" in k] == ["peak friction angle SYN-dense-400",
+                                                         "friction angle at the end of drained shear SYN-dense-400 (25 %)"]
+    fitted = calibrated_spec(study, study.calibration)
+    t = next(t for t in study.tests if t.id == "SYN-dense-400")
+    assert t.role == "held-out"
+    after = np.mean([curve_features(shear_curve(study.spec_for_test(fitted, t, s, "x"), "drained", EPS)[0],
+                                    "drained", EPS)["phi_peak_deg"] for s in study.options.seeds])
+    assert tg["peak friction angle SYN-dense-400"]["after"] == pytest.approx(after)
+    for bad, msg in ((["SYN-U-200"], "SYN-U-200: undrained"), (["TMD8"], "target test 'TMD8' unknown")):
+        with pytest.raises(SpecError, match=msg):
+            Study([x.lab for x in study.tests], BASE, tmp_path / "bad", dataclasses.replace(saved, target_tests=bad),
+                  log=lambda *a: None, simulate=fake_run_specs)

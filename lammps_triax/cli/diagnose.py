@@ -13,7 +13,7 @@ from lammps_triax.workflows.executor import add_scheduler_option
 
 
 def _diagnose(args) -> int:
-    opts = Options(tests=args.tests, calibrate=args.calibrate, seeds=tuple(args.seeds),
+    opts = Options(tests=args.tests, calibrate=args.calibrate, target_tests=args.target_tests, seeds=tuple(args.seeds),
                    signature_seeds=tuple(args.signature_seeds) if args.signature_seeds else None,
                    calibration_seeds=tuple(args.calibration_seeds) if args.calibration_seeds else None,
                    max_strain=args.max_strain, rate=args.rate, inertial_number=args.inertial_number, matching=args.matching, density=args.density,
@@ -54,6 +54,8 @@ def register(sub) -> None:
     d.add_argument("--out", type=Path, required=True, help="output folder (diagnosis.json, report.md, runs/)")
     d.add_argument("--tests", nargs="*", help="test ids (default: every triaxial compression test)")
     d.add_argument("--calibrate", nargs="*", help="calibration test ids (default: drained tests nearest 200 kPa)")
+    d.add_argument("--target-tests", nargs="*", help="drained test ids of the friction-angle targets "
+                                                     "(default: the calibration tests)")
     d.add_argument("--seeds", nargs="*", type=int, default=list(default("seeds")))
     d.add_argument("--max-strain", type=float, default=default("max_strain"), help="shear no further than this (fraction)")
     d.add_argument("--rate", type=float, default=default("rate"), help="shearing strain rate (1/s; default: the program's)")

@@ -3,7 +3,7 @@
 :func:`validate_options` turns every input a diagnosis cannot use into one :class:`SpecError`
 naming it (the CLI prints it as one line, exit 2): the measured data (folder, test ids, the
 columns and e0 / ID0 the matching needs), the calibration subset, seeds, mechanisms, strain,
-rate, the μ_prep grid of the density lookup, the baseline program and the output folder.  It
+rate, the μ_prep grid of the density lookup, the target tests, the baseline program and the output folder.  It
 returns the measured tests, so that they are read once.  Nothing here runs LAMMPS.
 """
 from __future__ import annotations
@@ -89,6 +89,23 @@ def check_tests(tests, options) -> None:
             raise _unknown("calibration test", bad, ids)
         if set(options.calibrate) >= set(ids):
             raise SpecError("--calibrate names every test: leave at least one out for the held-out gain")
+    check_target_tests(tests, options.target_tests)
+
+
+def check_target_tests(tests, target_tests) -> None:
+    """``--target-tests``: drained tests among those diagnosed (the friction-angle targets)."""
+    if target_tests is None:
+        return
+    if not target_tests:
+        raise SpecError("--target-tests: give at least one drained test id (or leave it out for the calibration tests)")
+    kind = {t.id: t.kind for t in tests}
+    bad = [i for i in target_tests if i not in kind]
+    if bad:
+        raise _unknown("target test", bad, list(kind))
+    undrained = [i for i in target_tests if kind[i] != "drained"]
+    if undrained:
+        raise SpecError(f"--target-tests {' '.join(undrained)}: undrained; the friction-angle targets are drained "
+                        "tests' (an undrained test's target is its p′_min)")
 
 
 def load_tests(measured, ids):

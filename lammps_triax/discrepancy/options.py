@@ -25,6 +25,7 @@ class Options:
 
     tests: Optional[list[str]] = None          # test ids (default: every triaxial compression test found)
     calibrate: Optional[list[str]] = None      # calibration subset (default: drained tests at the p′0 nearest 200 kPa)
+    target_tests: Optional[list[str]] = None   # drained tests of the friction-angle targets (default: the calibration tests; targets.py)
     seeds: tuple[int, ...] = (1, 2, 3)         # replicate specimens of every simulated test
     signature_seeds: Optional[tuple[int, ...]] = None    # default: the first two seeds
     calibration_seeds: Optional[tuple[int, ...]] = None  # default: the first two seeds

@@ -65,7 +65,7 @@ import pandas as pd
 
 from lammps_triax.discrepancy import discrepancies as D, joint
 from lammps_triax.discrepancy.budget import Counts, group_of, run_seconds, status_of
-from lammps_triax.discrepancy.checks import validate_options
+from lammps_triax.discrepancy.checks import check_target_tests, validate_options
 from lammps_triax.discrepancy.curves import curve_error, curve_features, model_error, rank_feature_names
 from lammps_triax.discrepancy.design import (PlannedTest, Simulate, baseline_spec, calibration_cautions, plan_tests,
                                              shear_rate, spec_for_test, sweep_simulate)
@@ -108,6 +108,7 @@ class Study:
         self.log = log
         self.simulator = simulate
         self.tests: list[PlannedTest] = plan_tests(tests, o.max_strain, o.calibrate)
+        check_target_tests(self.tests, o.target_tests)       # also for a Study made without validate_options
         p0s = sorted({t.p0_kPa for t in self.tests})
         self.ctx = Context(p_ref=o.p_ref or 1e3 * float(np.exp(np.mean(np.log(p0s)))))
         #: what the calibration subset cannot fit (design.calibration_cautions), said before any run

@@ -4,9 +4,13 @@ after, after_se, tolerance, met}.
 
 * **held-out gain**: the weighted held-out curve-error reduction (:mod:`.gain`) at least
   ``MIN_GAIN`` with its lower 95 % bound above 0;
-* **peak friction angle** of each calibration test within ``PHI_TOL_DEG``;
+* **peak friction angle** of each target test within ``PHI_TOL_DEG``;
 * **friction angle at the end of drained shear** (φ over its last 2 %, ``phi_cs_deg``) of each
-  calibration test sheared to at least ``END_STRAIN``, within ``PHI_TOL_DEG``;
+  target test sheared to at least ``END_STRAIN``, within ``PHI_TOL_DEG``;
+
+  the target tests are ``Options.target_tests`` (drained), by default the drained calibration
+  tests.  A study that calibrates on other tests than those its targets name (the KFS study:
+  targets on TMD8/13/23 at 200 kPa, calibration at three pressures) holds them out;
 * **stiffness exponent n of E01** in each density group (the lab's ``density_group``; groups of
   at least three drained tests at two or more pressures): n of E01 = E_ref (p′0/100 kPa)^n
   fitted over the group's tests (:func:`~.features.stiffness_exponent`; simulations: the seed
@@ -101,7 +105,8 @@ def study_targets(study) -> list[dict]:
                     "before": 0.0, "before_se": 0.0, "after": None, "after_se": None,
                     "tolerance": f">= {MIN_GAIN:g}, lower95 > 0", "met": False,
                     "note": "no mechanism named: nothing calibrated, nothing held out"})
-    cal = [t for t in study.tests if t.role == "calibration" and t.kind == "drained"]
+    ids = study.options.target_tests
+    cal = [t for t in study.tests if t.kind == "drained" and (t.id in ids if ids is not None else t.role == "calibration")]
     for t in cal:
         out.append(_feature_target(study, f"peak friction angle {t.id}", "phi_peak_deg", t, PHI_TOL_DEG))
     for t in cal:
