@@ -13,13 +13,12 @@ writes ``checks.csv`` and ``checks.md``.  Run folders are reused from ``--runs``
 """
 from __future__ import annotations
 
-import argparse
 import sys
-from pathlib import Path
 
 import pandas as pd
 
-ROOT = Path(__file__).resolve().parents[1]
+from hidden_study_cli import ROOT, case_args, markdown_table
+
 sys.path.insert(0, str(ROOT / "tests"))          # the hidden-effect cases' set-up
 
 CASES = ("interparticle_friction", "contact_stiffness", "hertz_mindlin", "rolling_resistance", "cohesion")
@@ -39,11 +38,7 @@ def rows_of(hidden: str, res: dict) -> list[dict]:
 
 def main(argv=None) -> int:
     import test_hidden_effect as H
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=Path, default=ROOT / "runs" / "hidden")
-    ap.add_argument("--work", type=Path, default=ROOT / "runs" / "held_out_checks")
-    ap.add_argument("--out", type=Path, default=ROOT / "analysis" / "results" / "held_out_checks")
-    a = ap.parse_args(argv)
+    a = case_args(__doc__, "held_out_checks", argv)
     rows = []
     for hidden in CASES:
         rows += rows_of(hidden, H.make_case(hidden, a.work, a.runs, figures=False)[1].res)
@@ -51,8 +46,7 @@ def main(argv=None) -> int:
     df = pd.DataFrame(rows)
     a.out.mkdir(parents=True, exist_ok=True)
     df.to_csv(a.out / "checks.csv", index=False)
-    lines = ["| " + " | ".join(df.columns) + " |", "|" + "---|" * len(df.columns)]
-    lines += ["| " + " | ".join(str(v) for v in r) + " |" for r in df.itertuples(index=False)]
+    lines = markdown_table(df)
     n_must = int((df["check"] == "must improve").sum())
     lines += ["", f"{n_must} of {len(df)} held-out tests fall under 'must improve'; "
               f"{int(df['holds'].sum())} of {len(df)} hold."]

@@ -16,14 +16,13 @@ from ``--runs`` (``LAMMPS_TRIAX_HIDDEN_RUNS`` of the tests, if set there, is the
 """
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
-ROOT = Path(__file__).resolve().parents[1]
+from hidden_study_cli import ROOT, case_args, markdown_table
+
 sys.path.insert(0, str(ROOT / "tests"))          # the hidden-effect cases' set-up
 
 CASES = ("cohesion", "hertz_mindlin", "contact_stiffness", "interparticle_friction", "rolling_resistance",
@@ -52,11 +51,7 @@ def rows_of(hidden, study) -> list[dict]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=Path, default=ROOT / "runs" / "hidden")
-    ap.add_argument("--work", type=Path, default=ROOT / "runs" / "switch_ranking")
-    ap.add_argument("--out", type=Path, default=ROOT / "analysis" / "results" / "switch_ranking")
-    a = ap.parse_args(argv)
+    a = case_args(__doc__, "switch_ranking", argv)
     rows = []
     for hidden in CASES:
         rows += rows_of(hidden, case_study(hidden, a.work, a.runs))
@@ -66,9 +61,7 @@ def main(argv=None) -> int:
     df.to_csv(a.out / "rankings.csv", index=False)
     cols = ["hidden", "reading", "chi2", "winner", "runner_up", "explained_cohesion", "cohesion_p_adds", "cohesion_p_switch"]
     t = df[[c for c in cols if c in df]].astype(object).fillna("")
-    lines = ["| " + " | ".join(t.columns) + " |", "|" + "---|" * len(t.columns)]
-    lines += ["| " + " | ".join(str(v) for v in r) + " |" for r in t.itertuples(index=False)]
-    (a.out / "rankings.md").write_text("\n".join(lines) + "\n")
+    (a.out / "rankings.md").write_text("\n".join(markdown_table(t)) + "\n")
     return 0
 
 
