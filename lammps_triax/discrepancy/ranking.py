@@ -127,12 +127,18 @@ def _fit(name: str, dw: np.ndarray, sw: np.ndarray, chi2_d: float) -> MechanismF
         p_residual=float(stats.chi2.sf(chi2_res, n - k)) if n > k else float("nan"))
 
 
+def minus_switch_on(dw: np.ndarray, sw_parent: np.ndarray, step: float) -> np.ndarray:
+    """The discrepancy left once the parent is switched on (module docstring): d − S_p u_p,
+    whitened like ``dw``; one place for the ranking and the forward selection."""
+    return dw - step * sw_parent.ravel()
+
+
 def _switched_fit(name: str, dw: np.ndarray, sw: np.ndarray, sw_parent: np.ndarray, parent: tuple[str, float],
                   chi2_d: float) -> MechanismFit:
     """The fit of a switch with its parent's switch-on (module docstring): score and reduction
     against the baseline's chi2_d, p_value of its own parameters over the switch-on alone,
     p_switch of the switch-on's size against a free coefficient of the parent's signature."""
-    on = dw - parent[1] * sw_parent.ravel()            # the parent switched on
+    on = minus_switch_on(dw, sw_parent, parent[1])
     f = _fit(name, on, sw, float(on @ on))
     both = np.column_stack([sw_parent, sw])
     theta, *_ = np.linalg.lstsq(both, dw, rcond=None)

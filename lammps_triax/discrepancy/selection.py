@@ -47,7 +47,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from lammps_triax.discrepancy.ranking import as_matrix
+from lammps_triax.discrepancy.ranking import as_matrix, minus_switch_on
 from lammps_triax.model.validation import SpecError
 
 
@@ -116,7 +116,7 @@ def _fit(combo: tuple[str, ...], dw: np.ndarray, sw: Mapping[str, np.ndarray], n
     for m in combo:        # a switch without its parent in the set: the parent's switch-on, fixed
         parent = (switched or {}).get(m)
         if parent is not None and parent[0] not in combo:
-            dw = dw - parent[1] * sw[parent[0]].ravel()
+            dw = minus_switch_on(dw, sw[parent[0]], parent[1])
     if not combo:
         chi2 = float(dw @ dw)
         return Combination((), 0, chi2, chi2 + prior, {}, {})
