@@ -89,7 +89,8 @@ def check_tests(tests, options) -> None:
             raise _unknown("calibration test", bad, ids)
         if set(options.calibrate) >= set(ids):
             raise SpecError("--calibrate names every test: leave at least one out for the held-out gain")
-    check_target_tests(tests, options.target_tests)
+    # --target-tests: checked once, by Study.__init__, which every diagnosis (CLI, run_study, a
+    # Study made directly) passes right after this and before any run
 
 
 def check_target_tests(tests, target_tests) -> None:

@@ -108,7 +108,7 @@ class Study:
         self.log = log
         self.simulator = simulate
         self.tests: list[PlannedTest] = plan_tests(tests, o.max_strain, o.calibrate)
-        check_target_tests(self.tests, o.target_tests)       # also for a Study made without validate_options
+        check_target_tests(self.tests, o.target_tests)       # the one check of --target-tests (checks.check_tests)
         p0s = sorted({t.p0_kPa for t in self.tests})
         self.ctx = Context(p_ref=o.p_ref or 1e3 * float(np.exp(np.mean(np.log(p0s)))))
         #: what the calibration subset cannot fit (design.calibration_cautions), said before any run
