@@ -212,14 +212,18 @@ def _check(cases, hidden):
 
 def test_held_out_check_has_two_branches():
     """The per-test check on made-up entries: a miss beyond the noise must shrink; a test already
-    met may move within the noise, not beyond it."""
-    def entry(before, after, se=0.01):
-        return {"error_before": before, "error_after": after, "error_before_se": se, "error_after_se": se}
-    noise = 2 * math.hypot(0.01, 0.01)
-    assert held_out_check(entry(0.30, 0.10)) == (True, True, noise)
-    assert held_out_check(entry(0.30, 0.31)) == (True, False, noise)      # a miss that got worse
-    assert held_out_check(entry(0.02, 0.03)) == (False, True, noise)      # met, moved within the noise
-    assert held_out_check(entry(0.02, 0.02 + noise + 1e-6)) == (False, False, noise)
+    met may move within the noise, not beyond it.  Standard errors 0.03 and 0.04 give a noise of
+    2·√(0.03² + 0.04²) = 0.10, written here as a number, not with the code's formula."""
+    def entry(before, after):
+        return {"error_before": before, "error_after": after, "error_before_se": 0.03, "error_after_se": 0.04}
+    for e, expected in ((entry(0.30, 0.10), (True, True)),
+                        (entry(0.30, 0.31), (True, False)),       # a miss that got worse
+                        (entry(0.11, 0.105), (True, True)),       # just beyond the noise: must improve, did
+                        (entry(0.09, 0.18), (False, True)),       # met, moved within the noise
+                        (entry(0.09, 0.20), (False, False))):     # met, got worse beyond it
+        must_improve, holds, noise = held_out_check(e)
+        assert (must_improve, holds) == expected, (e, must_improve, holds)
+        assert noise == pytest.approx(0.10, rel=1e-12)
 
 
 def test_no_effect_control(cases):
