@@ -3,8 +3,9 @@
 :func:`validate_options` turns every input a diagnosis cannot use into one :class:`SpecError`
 naming it (the CLI prints it as one line, exit 2): the measured data (folder, test ids, the
 columns and e0 / ID0 the matching needs), the calibration subset, seeds, mechanisms, strain,
-rate, the μ_prep grid of the density lookup, the target tests, the baseline program and the output folder.  It
-returns the measured tests, so that they are read once.  Nothing here runs LAMMPS.
+rate, the μ_prep grid of the density lookup, the baseline program and the output folder.  It
+returns the measured tests, so that they are read once.  The target tests are checked here too
+(:func:`check_target_tests`), but called by ``Study.__init__``, once.  Nothing here runs LAMMPS.
 """
 from __future__ import annotations
 

@@ -106,10 +106,10 @@ def study_targets(study) -> list[dict]:
                     "tolerance": f">= {MIN_GAIN:g}, lower95 > 0", "met": False,
                     "note": "no mechanism named: nothing calibrated, nothing held out"})
     ids = study.options.target_tests
-    cal = [t for t in study.tests if t.kind == "drained" and (t.id in ids if ids is not None else t.role == "calibration")]
-    for t in cal:
+    targeted = [t for t in study.tests if t.kind == "drained" and (t.id in ids if ids is not None else t.role == "calibration")]
+    for t in targeted:
         out.append(_feature_target(study, f"peak friction angle {t.id}", "phi_peak_deg", t, PHI_TOL_DEG))
-    for t in cal:
+    for t in targeted:
         if t.eps_end >= END_STRAIN:
             out.append(_feature_target(study, f"friction angle at the end of drained shear {t.id} "
                                               f"({100 * t.eps_end:.0f} %)", "phi_cs_deg", t, PHI_TOL_DEG))
