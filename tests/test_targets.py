@@ -124,3 +124,53 @@ def test_target_tests_may_be_held_out_tests(study, tmp_path):
         with pytest.raises(SpecError, match=msg):
             Study([x.lab for x in study.tests], BASE, tmp_path / "bad", dataclasses.replace(saved, target_tests=bad),
                   log=lambda *a: None, simulate=fake_run_specs)
+
+
+@pytest.fixture(scope="module")
+def two_effects(tmp_path_factory):
+    """A fake study whose data hide a higher friction and a rough-contact stiffness exponent m,
+    allowed one mechanism: it fits the friction and misses the dense group's n of E01."""
+    root = tmp_path_factory.mktemp("needs")
+    rng = np.random.default_rng(4401)
+    mu, m = float(rng.uniform(0.6, 0.7)), float(rng.uniform(0.6, 0.8))
+    model = M.apply_all(BASE, [("interparticle_friction", {"mu": mu}), ("stiffness_exponent", {"m": m})], M.Context())
+    folder = write_measured(root / "m", measured_tests(model, DEFS, rng))
+    lab = load_measured(folder)
+    for t in lab:
+        t.meta["density_group"] = "dense (e0 < 0.78)" if "dense" in t.id else "loose (e0 > 0.93)" if "loose" in t.id else "none"
+    o = Options(seeds=(1, 2, 3), max_strain=EPS, calibrate=["SYN-dense-200", "SYN-loose-50"], figures=False, jobs=1,
+                calibration_budget=6, max_mechanisms=1)
+    return run_study(lab, BASE, root / "o", o, log=lambda *a: None, simulate=fake_run_specs), m
+
+
+def test_a_missed_target_names_the_physics_it_needs(two_effects, study):
+    """The missed n of E01 names the hidden stiffness exponent, at about its hidden value, and not
+    the friction, the contact modulus or the adhesion; the effect it rests on is the fake's own
+    closed form (probe against baseline, paired signature seeds), not the study's run table; targets that are met
+    carry no ``needs`` (the study with the friction alone hidden needs nothing)."""
+    st, m_hidden = two_effects
+    assert [p["mechanisms"] for p in st.path] == [["interparticle_friction"]]
+    tg = {x["name"]: x for x in st.res["targets"]}
+    n = tg["stiffness exponent n of E01, dense group"]
+    assert not n["met"] and n["lab"] - n["after"] > T.N_TOL
+    needs = n["needs"]
+    assert needs["gap"] == pytest.approx(n["lab"] - n["after"])
+    assert "stiffness_exponent" in needs["closes"]
+    assert not {"interparticle_friction", "contact_stiffness", "cohesion"} & set(needs["closes"])
+    c = {x["mechanism"]: x for x in needs["candidates"]}
+    assert abs(c["stiffness_exponent"]["needed_value"] - m_hidden) < 0.15
+    assert c["stiffness_exponent"]["model_value"] == 0.0
+    # the effect, from the fake's closed form
+    tests = {t.id: t for t in st.tests}
+    probe, _ = M.get("stiffness_exponent").probe(BASE, st.ctx)
+
+    def n_of(spec, seed):
+        E = [curve_features(shear_curve(st.spec_for_test(spec, tests[tid], seed, "x"), "drained", EPS)[0],
+                            "drained", EPS)["E01_MPa"] for tid in n["tests"]]
+        return np.polyfit(np.log([tests[tid].p0_kPa for tid in n["tests"]]), np.log(E), 1)[0]
+    effect = np.mean([n_of(probe, s) - n_of(BASE, s) for s in st.options.signature_seeds])
+    assert c["stiffness_exponent"]["effect"] == pytest.approx(effect, rel=1e-6)
+    assert all("needs" not in x for x in st.res["targets"] if x["met"])
+    assert all("needs" not in x for x in study.res["targets"] if x["met"])
+    report = (Path(st.out) / "report.md").read_text()
+    assert "would be closed by" in report and "stiffness_exponent (m 0 →" in report

@@ -13,7 +13,7 @@ from lammps_triax.discrepancy.budget import GROUPS, study_budget
 from lammps_triax.discrepancy.joint import combinations, mechanisms_summary, parameter_of
 from lammps_triax.discrepancy.mechanisms import get
 from lammps_triax.discrepancy.noise import chi2_shares
-from lammps_triax.discrepancy.targets import study_targets, targets_table
+from lammps_triax.discrepancy.targets import needs_lines, study_targets, targets_table
 from lammps_triax.io import atomic_output, atomic_write_text
 
 
@@ -392,4 +392,8 @@ def write_report(study, res: dict, path: Path, figs: Sequence[Path]) -> None:
         L += ["", "## Targets", "", targets_table(res["targets"]), "",
               f"Met {sum(x['met'] for x in res['targets'])} of {len(res['targets'])}"
               + (f"; missed: {', '.join(missed)}." if missed else ".")]
+        needs = needs_lines(res["targets"])
+        if needs:
+            L += ["", "What the missed targets would need (each candidate's signature runs against the baseline's, "
+                      "linear; lammps_triax/discrepancy/needs.py):", ""] + needs
     atomic_write_text(path, "\n".join(L) + "\n")

@@ -21,6 +21,9 @@ after, after_se, tolerance, met}.
 The model's runs of a test are those the diagnosis ends with (:func:`.joint.model_runs`): its best
 calibration evaluation on the calibration tests, its held-out runs on the others; the baseline's
 where nothing was calibrated.  Standard errors are over seeds (sd/√n; for n, the fit's).
+
+A missed target whose lab and model values are known carries ``needs`` (:mod:`.needs`): what each
+candidate's signature runs say it would take to close the gap, and which candidates would.
 """
 from __future__ import annotations
 
@@ -31,6 +34,7 @@ import numpy as np
 
 from lammps_triax.discrepancy.features import stiffness_exponent
 from lammps_triax.discrepancy.joint import model_runs
+from lammps_triax.discrepancy.needs import exponent_value, feature_value, target_needs
 
 MIN_GAIN = 0.30
 PHI_TOL_DEG = 2.0
@@ -107,12 +111,15 @@ def study_targets(study) -> list[dict]:
                     "note": "no mechanism named: nothing calibrated, nothing held out"})
     ids = study.options.target_tests
     targeted = [t for t in study.tests if t.kind == "drained" and (t.id in ids if ids is not None else t.role == "calibration")]
+    valued = []       # (target, its value from one purpose's seed, the p′0 its noise floor is taken at)
     for t in targeted:
-        out.append(_feature_target(study, f"peak friction angle {t.id}", "phi_peak_deg", t, PHI_TOL_DEG))
+        valued.append((_feature_target(study, f"peak friction angle {t.id}", "phi_peak_deg", t, PHI_TOL_DEG),
+                       feature_value(study, t.id, "phi_peak_deg"), t.p0_kPa))
     for t in targeted:
         if t.eps_end >= END_STRAIN:
-            out.append(_feature_target(study, f"friction angle at the end of drained shear {t.id} "
-                                              f"({100 * t.eps_end:.0f} %)", "phi_cs_deg", t, PHI_TOL_DEG))
+            valued.append((_feature_target(study, f"friction angle at the end of drained shear {t.id} "
+                                                  f"({100 * t.eps_end:.0f} %)", "phi_cs_deg", t, PHI_TOL_DEG),
+                           feature_value(study, t.id, "phi_cs_deg"), t.p0_kPa))
     groups: dict[str, list] = {}
     for t in study.tests:
         if t.kind == "drained" and _group(t):
@@ -120,11 +127,17 @@ def study_targets(study) -> list[dict]:
     for name in ("loose", "medium", "dense"):
         ts = groups.get(name, [])
         if len(ts) >= 3 and len({round(t.p0_kPa, -1) for t in ts}) >= 2:
-            out.append(_exponent_target(study, name, ts))
+            valued.append((_exponent_target(study, name, ts), exponent_value(study, ts, _exponent), float("nan")))
     for t in study.tests:
         pm = study.lab_feat.get(t.id, {}).get("p_min_kPa", np.nan) if t.kind == "undrained" else np.nan
         if np.isfinite(pm) and pm < 0.5 * t.p0_kPa:
-            out.append(_feature_target(study, f"p′_min {t.id}", "p_min_kPa", t, P_MIN_TOL_KPA))
+            valued.append((_feature_target(study, f"p′_min {t.id}", "p_min_kPa", t, P_MIN_TOL_KPA),
+                           feature_value(study, t.id, "p_min_kPa"), t.p0_kPa))
+    model = study.calibrated_spec(study.calibration) if study.calibration else study.base
+    for x, value, p0 in valued:
+        if study.sig_steps and not x["met"] and np.isfinite(x["lab"]) and np.isfinite(x["after"]):
+            x["needs"] = target_needs(study, x, value, p0, model)
+        out.append(x)
     return out
 
 
@@ -141,3 +154,9 @@ def targets_table(targets: list[dict]) -> str:
         lines.append(f"| {x['name']} | {f(x['lab'], x.get('lab_se'))} | {f(x['before'], x.get('before_se'))} | "
                      f"{f(x['after'], x.get('after_se'))} | {tol} | {'yes' if x['met'] else '**no**'} |")
     return "\n".join(lines)
+
+
+def needs_lines(targets: list[dict]) -> list[str]:
+    """One line per missed target that carries ``needs``: its gap and what would close it (report.md)."""
+    return [f"- **{x['name']}** (lab {x['lab']:.3g}, model {x['after']:.3g}, gap {x['needs']['gap']:+.3g}): "
+            f"{x['needs']['summary']}." for x in targets if x.get("needs")]
