@@ -174,3 +174,40 @@ def test_a_missed_target_names_the_physics_it_needs(two_effects, study):
     assert all("needs" not in x for x in study.res["targets"] if x["met"])
     report = (Path(st.out) / "report.md").read_text()
     assert "would be closed by" in report and "stiffness_exponent (m 0 →" in report
+
+
+def test_a_probe_across_the_liquefaction_floor_is_a_threshold_not_a_slope():
+    """A p′_min whose baseline liquefies (below 5 % of p′0) and whose friction probe does not has no
+    slope to extrapolate: ``needs`` lists the friction as a threshold between the model's μ and one
+    step on, and does not call it closing.  The same probe on a test that liquefies on neither side
+    is a slope, and closes where the value it asks is plausible."""
+    from types import SimpleNamespace
+
+    from lammps_triax.discrepancy.needs import target_needs
+
+    class Stub:
+        options = SimpleNamespace(seeds=(1, 2, 3), signature_seeds=(1,), liquefied_fraction=0.05)
+        sig_steps = {"interparticle_friction": 0.1, "contact_stiffness": 0.69}
+
+        def _signature_reference(self, name):
+            return "base"
+
+    def values(base, friction, ec):
+        table = {("base", s): v for s, v in zip((1, 2, 3), base)}
+        table[("sig-interparticle_friction", 1)] = friction
+        table[("sig-contact_stiffness", 1)] = ec
+        return lambda purpose, seed: table.get((purpose, seed), float("nan"))
+
+    target = {"feature": "p_min_kPa", "lab": 46.0, "after": 0.1, "tolerance": 25.0}
+    liquefied = target_needs(Stub(), target, values((0.1, 0.2, 0.15), 114.0, 0.3), 100.0, BASE)
+    c = {x["mechanism"]: x for x in liquefied["candidates"]}
+    assert c["interparticle_friction"]["threshold"] and not c["interparticle_friction"]["closes"]
+    assert "between μ 0.34 and 0.44" in c["interparticle_friction"]["reason"]
+    assert not c["contact_stiffness"]["resolvable"]
+    assert liquefied["closes"] == [] and "threshold" in liquefied["summary"]
+    target = {"feature": "p_min_kPa", "lab": 80.0, "after": 60.0, "tolerance": 5.0}
+    linear = target_needs(Stub(), target, values((60.0, 61.0, 59.0), 75.0, 60.5), 100.0, BASE)
+    c = {x["mechanism"]: x for x in linear["candidates"]}
+    assert "threshold" not in c["interparticle_friction"]
+    assert c["interparticle_friction"]["needed_value"] == pytest.approx(0.34 + 20.0 * 0.1 / 15.0)
+    assert linear["closes"] == ["interparticle_friction"]

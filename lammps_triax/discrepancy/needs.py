@@ -23,7 +23,10 @@ baseline), so the estimate is linear at the baseline, not at the calibrated mode
 The Hertz–Mindlin switch has no axis through the linear baseline (its step is one switch-on): it
 closes where it is off in the model and one switch-on leaves the gap within the target's tolerance.
 A candidate already on in the model whose signature is not along its own axis (Hertz on) is
-listed with its effect but does not close.  Where no candidate closes the target, the physics it
+listed with its effect but does not close.  A probe that takes a p′ feature across the
+liquefaction floor (f p′0, :mod:`.noise`: liquefied on one side, not on the other) has no slope
+to extrapolate: it is listed as a threshold between the model's value and one step on, which
+may close the target, and not as closing it.  Where no candidate closes the target, the physics it
 needs is not among the candidates, and the summary says so.
 """
 from __future__ import annotations
@@ -34,7 +37,7 @@ from collections.abc import Callable
 import numpy as np
 
 from lammps_triax.discrepancy.mechanisms import get
-from lammps_triax.discrepancy.noise import seed_sigma
+from lammps_triax.discrepancy.noise import is_effective_pressure, seed_sigma
 
 MAX_STEPS = 3.0
 RESOLVED_Z = 2.0
@@ -72,7 +75,22 @@ def _fmt(v: float) -> str:
     return f"{v:.3g}"
 
 
-def _candidate(study, name: str, value: Value, sigma_f: float, gap: float, tolerance: float, model) -> dict:
+def _crosses_floor(feat: str, ref: list, probe: list, p0_kPa: float, fraction: float) -> bool:
+    """Whether the probe takes a p′ feature across the liquefaction floor (f p′0): one side
+    liquefied (below it), the other not, in the seed means."""
+    if not (is_effective_pressure(feat) and ref and probe and np.isfinite(p0_kPa)):
+        return False
+    return (np.mean(ref) < fraction * p0_kPa) != (np.mean(probe) < fraction * p0_kPa)
+
+
+def _probe_interval(m, p, model, h: float) -> tuple[float, float]:
+    """The primary parameter at the model and one signature step on (value units)."""
+    u0 = p.to_fit(getattr(model.material, p.field)) if (p.off is None or m.is_on(model)) else p.to_fit(p.off)
+    return p.from_fit(u0), p.from_fit(u0 + h)
+
+
+def _candidate(study, name: str, value: Value, sigma_f: float, gap: float, tolerance: float, model,
+               target_feature: str = "", p0_kPa: float = float("nan")) -> dict:
     m = get(name)
     p = m.primary
     ref = study._signature_reference(name)
@@ -89,6 +107,17 @@ def _candidate(study, name: str, value: Value, sigma_f: float, gap: float, toler
         return {**out, "closes": False, "reason": f"no resolvable effect ({_fmt(e)} ± {_fmt(noise)} per probe)"}
     du = gap * h / e
     out["delta_u"] = du
+    crossed = [v for v in (value(ref, s) for s in study.options.signature_seeds) if np.isfinite(v)]
+    probe = [v for v in (value(f"sig-{name}", s) for s in study.options.signature_seeds) if np.isfinite(v)]
+    if _crosses_floor(target_feature, crossed, probe, p0_kPa, study.options.liquefied_fraction):
+        if name == "hertz_mindlin":
+            where = "switched on, it crosses the liquefaction threshold"
+        else:
+            lo, hi = _probe_interval(m, p, model, h)
+            where = (f"crosses the liquefaction threshold between {p.symbol} {_fmt(lo)} and {_fmt(hi)}: a value in "
+                     f"between may close it" + ("" if p.is_plausible(hi) else
+                                                f", though its plausible range ends at {p.plausible[1]:g}"))
+        return {**out, "closes": False, "threshold": True, "reason": where + " (a threshold, not a slope)"}
     switch_on = name == "hertz_mindlin"
     if switch_on:
         if m.is_on(model):
@@ -117,10 +146,14 @@ def target_needs(study, target: dict, value: Value, p0_kPa: float, model) -> dic
     signature, those that close it, and one summary line."""
     gap = float(target["lab"]) - float(target["after"])
     sigma_f = _scatter(study, value, target["feature"], p0_kPa)
-    cands = [_candidate(study, n, value, sigma_f, gap, float(target["tolerance"]), model) for n in study.sig_steps]
+    cands = [_candidate(study, n, value, sigma_f, gap, float(target["tolerance"]), model, target["feature"], p0_kPa)
+             for n in study.sig_steps]
     closes = [c for c in cands if c["closes"]]
+    across = [c for c in cands if c.get("threshold")]
     if closes:
         summary = "would be closed by " + " or ".join(f"{c['mechanism']} ({c['reason']})" for c in closes)
+    elif across:
+        summary = "no candidate closes it by a linear change; " + "; ".join(f"{c['mechanism']} {c['reason']}" for c in across)
     else:
         near = [c for c in cands if c.get("resolvable")]
         summary = ("no candidate closes it within its plausible range: the physics it needs is not among the "
