@@ -36,7 +36,6 @@ sys.path.insert(0, str(ROOT))
 
 from lammps_triax.discrepancy.design import baseline_spec  # noqa: E402
 from lammps_triax.discrepancy.measured import load_measured  # noqa: E402
-from lammps_triax.discrepancy.mechanisms import get  # noqa: E402
 from lammps_triax.discrepancy.needs import exponent_value, feature_value, target_needs  # noqa: E402
 from lammps_triax.discrepancy.options import Options  # noqa: E402
 from lammps_triax.discrepancy.study import Study  # noqa: E402
@@ -46,7 +45,7 @@ from lammps_triax.model.specs import Material  # noqa: E402
 from lammps_triax.workflows.executor import using  # noqa: E402
 
 
-def _fmt(v, digits=3):
+def _fmt(v, digits=3):     # a table cell: "–" for a missing number
     return "–" if v is None or (isinstance(v, float) and not np.isfinite(v)) else f"{v:.{digits}g}"
 
 
@@ -88,12 +87,8 @@ def main(argv=None) -> int:
     tests = {t.id: t for t in study.tests}
     probe = [dataclasses.replace(tests[i], eps_end=min(tests[i].eps_end, a.probe_strain))
              if tests[i].kind == "drained" else tests[i] for i in ids]
-    study.sig_steps = {}
-    requests = study.requests(base, "base", probe, options.seeds)
-    for name in study.options.mechanisms:
-        spec, du = get(name).probe(base, study.ctx)
-        study.sig_steps[name] = du
-        requests += study.requests(spec, f"sig-{name}", probe, study.options.signature_seeds)
+    probes, study.sig_steps = study.probe_requests(probe)      # the study's own signature probes
+    requests = study.requests(base, "base", probe, options.seeds) + probes
     print(f"kfs_full_needs: {len(missed)} missed targets on {len(ids)} tests, {len(requests)} runs", flush=True)
     with using(a.jobs, None, say=print):
         study.simulate(requests)

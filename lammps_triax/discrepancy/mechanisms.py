@@ -159,6 +159,12 @@ class Mechanism:
             changes[p.field] = float(v)
         return _set_material(spec, **changes)
 
+    def primary_u(self, spec: RunSpec) -> float:
+        """The primary parameter's fit coordinate in ``spec``: its value, or the switch's off value
+        where the physics is off (what a probe steps from)."""
+        p = self.primary
+        return p.to_fit(getattr(spec.material, p.field)) if (p.off is None or self.is_on(spec)) else p.to_fit(p.off)
+
     def probe(self, spec: RunSpec, ctx: Context = Context()) -> tuple[RunSpec, float]:
         """The spec of the signature sweep and the step Δu of the primary parameter it makes.
 
@@ -167,7 +173,7 @@ class Mechanism:
         p = self.primary
         if self.name == "hertz_mindlin" and not self.is_on(spec):
             return self.apply(spec, {p.name: p.clip(ctx.p_ref)}, ctx), 1.0
-        u0 = p.to_fit(getattr(spec.material, p.field)) if (p.off is None or self.is_on(spec)) else p.to_fit(p.off)
+        u0 = self.primary_u(spec)
         v = p.clip(p.from_fit(u0 + p.step))
         return self.apply(spec, {p.name: v}, ctx), p.to_fit(v) - u0
 
@@ -179,8 +185,7 @@ class Mechanism:
         if self.name == "hertz_mindlin" and not self.is_on(spec):
             vals[p.name] = p.clip(ctx.p_ref)
             return vals
-        u0 = p.to_fit(vals[p.name]) if (p.off is None or self.is_on(spec)) else p.to_fit(p.off)
-        vals[p.name] = p.clip(p.from_fit(u0 + delta_u))
+        vals[p.name] = p.clip(p.from_fit(self.primary_u(spec) + delta_u))
         return vals
 
     def describe(self) -> dict:

@@ -37,7 +37,7 @@ from collections.abc import Callable
 import numpy as np
 
 from lammps_triax.discrepancy.mechanisms import get
-from lammps_triax.discrepancy.noise import is_effective_pressure, seed_sigma
+from lammps_triax.discrepancy.noise import is_effective_pressure, is_liquefied, seed_sigma
 
 MAX_STEPS = 3.0
 RESOLVED_Z = 2.0
@@ -76,17 +76,11 @@ def _fmt(v: float) -> str:
 
 
 def _crosses_floor(feat: str, ref: list, probe: list, p0_kPa: float, fraction: float) -> bool:
-    """Whether the probe takes a p′ feature across the liquefaction floor (f p′0): one side
-    liquefied (below it), the other not, in the seed means."""
-    if not (is_effective_pressure(feat) and ref and probe and np.isfinite(p0_kPa)):
+    """Whether the probe takes a p′ feature across the liquefaction floor (:func:`~.noise.is_liquefied`
+    on one side, not on the other, in the seed means)."""
+    if not (is_effective_pressure(feat) and ref and probe):
         return False
-    return (np.mean(ref) < fraction * p0_kPa) != (np.mean(probe) < fraction * p0_kPa)
-
-
-def _probe_interval(m, p, model, h: float) -> tuple[float, float]:
-    """The primary parameter at the model and one signature step on (value units)."""
-    u0 = p.to_fit(getattr(model.material, p.field)) if (p.off is None or m.is_on(model)) else p.to_fit(p.off)
-    return p.from_fit(u0), p.from_fit(u0 + h)
+    return is_liquefied(feat, float(np.mean(ref)), p0_kPa, fraction) != is_liquefied(feat, float(np.mean(probe)), p0_kPa, fraction)
 
 
 def _candidate(study, name: str, value: Value, sigma_f: float, gap: float, tolerance: float, model,
@@ -94,8 +88,9 @@ def _candidate(study, name: str, value: Value, sigma_f: float, gap: float, toler
     m = get(name)
     p = m.primary
     ref = study._signature_reference(name)
-    diffs = [value(f"sig-{name}", s) - value(ref, s) for s in study.options.signature_seeds]
-    diffs = [d for d in diffs if np.isfinite(d)]
+    pairs = [(value(ref, s), value(f"sig-{name}", s)) for s in study.options.signature_seeds]
+    pairs = [(r, v) for r, v in pairs if np.isfinite(r) and np.isfinite(v)]
+    diffs = [v - r for r, v in pairs]
     out = {"mechanism": name, "parameter": p.name, "symbol": p.symbol, "unit": p.unit, "reference": ref}
     if not diffs:
         return {**out, "effect": None, "closes": False, "reason": "no paired signature runs"}
@@ -107,26 +102,24 @@ def _candidate(study, name: str, value: Value, sigma_f: float, gap: float, toler
         return {**out, "closes": False, "reason": f"no resolvable effect ({_fmt(e)} ± {_fmt(noise)} per probe)"}
     du = gap * h / e
     out["delta_u"] = du
-    crossed = [v for v in (value(ref, s) for s in study.options.signature_seeds) if np.isfinite(v)]
-    probe = [v for v in (value(f"sig-{name}", s) for s in study.options.signature_seeds) if np.isfinite(v)]
-    if _crosses_floor(target_feature, crossed, probe, p0_kPa, study.options.liquefied_fraction):
+    u0 = m.primary_u(model)
+    if _crosses_floor(target_feature, [r for r, _ in pairs], [v for _, v in pairs], p0_kPa,
+                      study.options.liquefied_fraction):
         if name == "hertz_mindlin":
             where = "switched on, it crosses the liquefaction threshold"
         else:
-            lo, hi = _probe_interval(m, p, model, h)
+            lo, hi = p.from_fit(u0), p.from_fit(u0 + h)
             where = (f"crosses the liquefaction threshold between {p.symbol} {_fmt(lo)} and {_fmt(hi)}: a value in "
                      f"between may close it" + ("" if p.is_plausible(hi) else
                                                 f", though its plausible range ends at {p.plausible[1]:g}"))
         return {**out, "closes": False, "threshold": True, "reason": where + " (a threshold, not a slope)"}
-    switch_on = name == "hertz_mindlin"
-    if switch_on:
+    if name == "hertz_mindlin":
         if m.is_on(model):
             return {**out, "closes": False, "reason": "on in the model: its signature is the switch-on, not its p_ref axis"}
         left = gap - e                             # the gap after one switch-on (the probe is one)
         ok = abs(left) <= tolerance
         return {**out, "switch_ons": du, "closes": ok,
                 "reason": f"switched on: gap {gap:+.3g} → {left:+.3g}" + ("" if ok else f", beyond ± {tolerance:g}")}
-    u0 = p.to_fit(getattr(model.material, p.field)) if (p.off is None or m.is_on(model)) else p.to_fit(p.off)
     now = p.from_fit(u0)
     needed = p.from_fit(u0 + du)
     out.update(model_value=now, needed_value=needed, steps=du / h)

@@ -33,10 +33,15 @@ def is_effective_pressure(name: str) -> bool:
     return name.startswith("p_") and name.endswith("_kPa")
 
 
+def is_liquefied(name: str, mean: float, p0_kPa: float, liquefied_fraction: float) -> bool:
+    """Whether a p′ feature's seed mean lies in the liquefied band, below f p′0 (module docstring)."""
+    return bool(is_effective_pressure(name) and np.isfinite(mean) and mean < liquefied_fraction * p0_kPa)
+
+
 def bound_floor(name: str, mean: float, p0_kPa: float, liquefied_fraction: float) -> float:
     """The physical floor of a bounded feature (module docstring): f p′0/√12 for a p′ feature whose
     seed mean is below f p′0, else 0."""
-    if is_effective_pressure(name) and np.isfinite(mean) and mean < liquefied_fraction * p0_kPa:
+    if is_liquefied(name, mean, p0_kPa, liquefied_fraction):
         return liquefied_fraction * p0_kPa / math.sqrt(12.0)
     return 0.0
 

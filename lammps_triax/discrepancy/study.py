@@ -262,15 +262,21 @@ class Study:
         over = get(name).signature_over
         return f"sig-{over}" if over and over in self.options.mechanisms else "base"
 
+    def probe_requests(self, tests: Sequence[PlannedTest]) -> tuple[list[RunRequest], dict[str, float]]:
+        """Every candidate's signature probe of ``tests`` at the signature seeds, and each probe's
+        step Δu (fit coordinates)."""
+        requests, steps = [], {}
+        for name in self.options.mechanisms:
+            spec, du = get(name).probe(self.base, self.ctx)
+            steps[name] = du
+            requests += self.requests(spec, f"sig-{name}", tests, self.options.signature_seeds)
+        return requests, steps
+
     def signatures(self) -> dict[str, pd.Series]:
         """Every candidate's signature (paired seeds) and the density nuisance's."""
         t0 = time.perf_counter()
         o = self.options
-        requests, steps = [], {}
-        for name in o.mechanisms:
-            spec, du = get(name).probe(self.base, self.ctx)
-            steps[name] = du
-            requests += self.requests(spec, f"sig-{name}", self.tests, o.signature_seeds)
+        requests, steps = self.probe_requests(self.tests)
         for t in self.tests:          # the density nuisance: the same tests prepared a little looser (or denser)
             dt = dataclasses.replace(t, mu_prep=self._density_probe(t), mu_by_seed={})
             requests += [RunRequest("sig-density", t, seed, self.spec_for_test(self.base, dt, seed, "sig-density"))
