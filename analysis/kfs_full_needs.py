@@ -18,7 +18,11 @@ seed-mean E01 against the committed diagnosis's ``discrepancies`` (the 25 % runs
 
     python3 analysis/kfs_full_needs.py --out analysis/results/kfs_full/needs --runs-dir runs/kfs_full_needs --jobs 2
 
-writes ``needs.json`` and ``needs.md``.
+writes ``needs.json`` and ``needs.md``.  ``--add-mechanisms NAME ...`` adds candidates the study did
+not have (their probes are run; the study's own runs are reused from ``--runs-dir``):
+
+    python3 analysis/kfs_full_needs.py --out analysis/results/kfs_full/needs_packing --runs-dir runs/kfs_full_needs \
+        --jobs 2 --add-mechanisms packing_stiffness_exponent
 """
 from __future__ import annotations
 
@@ -58,6 +62,28 @@ def candidates_table(x: dict) -> str:
     return "\n".join(lines)
 
 
+def setup_study(diagnosis: str, measured: str, baseline: str, out, runs_dir: str, jobs: int,
+                add_mechanisms=()) -> tuple[dict, object, Study]:
+    """The committed study's diagnosis, its baseline spec, and a :class:`Study` with its options,
+    tests and matched densities (its density lookups are not repeated), its candidates plus
+    ``add_mechanisms``."""
+    d = json.loads(Path(diagnosis).read_text())
+    o = d["options"]
+    options = Options(seeds=tuple(o["seeds"]), signature_seeds=tuple(o["signature_seeds"]), max_strain=o["max_strain"],
+                      inertial_number=o["inertial_number"],
+                      mechanisms=list(o["mechanisms"]) + [m for m in add_mechanisms if m not in o["mechanisms"]],
+                      calibrate=list(o["calibrate"]), target_tests=o["target_tests"],
+                      liquefied_fraction=o["liquefied_fraction"], jobs=jobs, runs_dir=runs_dir, figures=False)
+    base, _ = baseline_spec(baseline)
+    study = Study(load_measured(measured, ids=o["tests"]), base, out, options)
+    assert abs(study.ctx.p_ref / 1e3 - d["reference_pressure_kPa"]) < 1e-6, "not the study's reference pressure"
+    matched = {t["id"]: t for t in d["tests"]}
+    for t in study.tests:                       # the study's matched densities: its lookups are not repeated
+        t.mu_prep = matched[t.id]["mu_prep"]
+        t.mu_by_seed = {int(k): v for k, v in matched[t.id]["mu_by_seed"].items()}
+    return d, base, study
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--diagnosis", default="analysis/results/kfs_full/diagnosis.json")
@@ -67,23 +93,14 @@ def main(argv=None) -> int:
     ap.add_argument("--runs-dir", required=True)
     ap.add_argument("--probe-strain", type=float, default=0.01)
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--add-mechanisms", nargs="*", default=[],
+                    help="candidates beyond the study's own (their probes are run too)")
     a = ap.parse_args(argv)
     t0 = time.perf_counter()
-    d = json.loads(Path(a.diagnosis).read_text())
-    o = d["options"]
-    options = Options(seeds=tuple(o["seeds"]), signature_seeds=tuple(o["signature_seeds"]), max_strain=o["max_strain"],
-                      inertial_number=o["inertial_number"], mechanisms=list(o["mechanisms"]), calibrate=list(o["calibrate"]),
-                      target_tests=o["target_tests"], liquefied_fraction=o["liquefied_fraction"], jobs=a.jobs,
-                      runs_dir=a.runs_dir, figures=False)
-    base, _ = baseline_spec(a.baseline)
-    study = Study(load_measured(a.measured, ids=o["tests"]), base, a.out, options)
-    assert abs(study.ctx.p_ref / 1e3 - d["reference_pressure_kPa"]) < 1e-6, "not the study's reference pressure"
-    matched = {t["id"]: t for t in d["tests"]}
-    for t in study.tests:                       # the study's matched densities: its lookups are not repeated
-        t.mu_prep = matched[t.id]["mu_prep"]
-        t.mu_by_seed = {int(k): v for k, v in matched[t.id]["mu_by_seed"].items()}
+    d, base, study = setup_study(a.diagnosis, a.measured, a.baseline, a.out, a.runs_dir, a.jobs, a.add_mechanisms)
+    options = study.options
     missed = [x for x in d["targets"] if not x["met"] and x["feature"] != "gain"]
-    ids = sorted({i for x in missed for i in x["tests"]}, key=o["tests"].index)
+    ids = sorted({i for x in missed for i in x["tests"]}, key=d["options"]["tests"].index)
     tests = {t.id: t for t in study.tests}
     probe = [dataclasses.replace(tests[i], eps_end=min(tests[i].eps_end, a.probe_strain))
              if tests[i].kind == "drained" else tests[i] for i in ids]

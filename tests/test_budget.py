@@ -171,9 +171,10 @@ def test_a_partial_diagnosis_runs_what_it_says_and_says_so(tmp_path, stop):
     assert phi and all(x["after"] == x["before"] for x in phi)
     report = (tmp_path / "o" / "report.md").read_text()
     assert f"Partial diagnosis: stopped after the {stop}" in report
-    # both calibration tests are at 50 kPa and the rough-contact exponent is a candidate: said up front
+    # both calibration tests are at 50 kPa and the rough-contact exponents (m, and its packing slope s)
+    # are candidates: said up front, for each of them and for nothing else
     assert "stiffness_exponent" in study.options.mechanisms and len({d[2] for d in DEFS if d[0] in CAL}) == 1
-    assert [c.split(":")[0] for c in res["cautions"]] == ["stiffness_exponent"]
+    assert [c.split(":")[0] for c in res["cautions"]] == ["stiffness_exponent", "packing_stiffness_exponent"]
     assert report.index("**Cautions**") < report.index("## ") and res["cautions"][0] in report
     # a trend over a group of tests (n of E01 over p'0) is named by the group's size, not by its ids joined
     ids = [t.id for t in study.tests]

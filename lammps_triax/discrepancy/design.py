@@ -12,6 +12,7 @@ from typing import Optional
 import numpy as np
 
 from lammps_triax.discrepancy.measured import nominal_p0_kPa, target_rd
+from lammps_triax.model.contact import at_density
 from lammps_triax.model.specs import Compress, Drained, Equilibrate, RunSpec, Undrained
 from lammps_triax.model.validation import SpecError
 
@@ -125,7 +126,9 @@ def spec_for_test(base: RunSpec, t: PlannedTest, seed: int, rate: float, tag: st
     """The simulation of test t with the model of ``base``: prepared at p′0 with the matched
     μ_prep, then sheared drained or undrained to t.eps_end at ``rate``, or, where
     ``inertial_number`` is given, at the rate of that inertial number at the test's p′0
-    (:func:`~lammps_triax.model.rates.rate_for_inertial_number`: the same I at every pressure)."""
+    (:func:`~lammps_triax.model.rates.rate_for_inertial_number`: the same I at every pressure).
+    A stiffness exponent that follows the packing is taken at the test's relative density
+    (:func:`~lammps_triax.model.contact.at_density`), so the run's spec carries the exponent it runs with."""
     comp, equi = prep_stages(base)
     shear_base = next((s for s in base.stages if s.kind == t.kind), None)
     I = inertial_number
@@ -137,6 +140,7 @@ def spec_for_test(base: RunSpec, t: PlannedTest, seed: int, rate: float, tag: st
             if shear_base is not None else Undrained(rate=rate, inertial_number=I, eps_a_end=t.eps_end)
     return dataclasses.replace(
         base, name=f"{t.id}_{tag}_s{seed}", stages=(comp, equi, shear), compare_with=t.id,
+        material=at_density(base.material, t.rd),     # an exponent that follows the packing: at the test's I_D0
         sample=dataclasses.replace(base.sample, p0=t.p0_kPa * 1e3, mu_prep=t.mu_by_seed.get(seed, t.mu_prep), seed=seed,
                                    target_e0=None, target_rd=None))
 

@@ -23,7 +23,7 @@ The ranking (:mod:`.ranking`) compares mechanisms through the signature of their
 parameter count; the calibration may fit more (``Mechanism.fit``).
 
 New physics needs the extensions of :class:`~lammps_triax.model.specs.Material` (``normal_model``,
-``hertz_p_ref``, ``surface_energy``, ``contact_damping``, ``stiffness_exponent``); their LAMMPS mapping and equations
+``hertz_p_ref``, ``surface_energy``, ``contact_damping``, ``stiffness_exponent``, ``stiffness_exponent_slope``); their LAMMPS mapping and equations
 are in :mod:`lammps_triax.model.contact`.
 """
 from __future__ import annotations
@@ -278,6 +278,21 @@ MECHANISMS: dict[str, Mechanism] = {m.name: m for m in (
                           "Soc. A 295: 300-319); Yimsiri & Soga 2000, Géotechnique 50: 559-571"),),
         new_physics=True, switch=_stiffness_ref, pressure_only=True,
         note="the switch sets the reference pressure stiffness_p_ref to the study's (the geometric mean p′0)"),
+    Mechanism(
+        "packing_stiffness_exponent",
+        "Contact recruitment: the pressure exponent of the stiffness follows the packing, m(I_D) = m + s (1 − I_D) "
+        "(model.contact): loose specimens gain contacts as they are compressed and stiffen faster with pressure than "
+        "dense ones, so n of E ∝ p′^n rises from dense to loose; the stiffness at p_ref is unchanged. A mean field of "
+        "the relative density the test stands for.",
+        (Parameter("s", "stiffness_exponent_slope", "s", "", 0.0, 1.5, step=0.5, halfwidth=0.5, off=0.0,
+                   plausible=(0.0, 1.0),
+                   source="recruitment raises the exponent of a packing beyond its contacts' (Goddard 1990, Proc. R. "
+                          "Soc. A 430: 105-131: 1/3 to 1/2); the exponent is higher for softer, looser packings (Cho, "
+                          "Dodds & Santamarina 2006, J. Geotech. Geoenviron. Eng. 132: 591-602); an m that rises by "
+                          "more than the span of rough-contact exponents (0-1) from dense to loose is not plausible"),),
+        new_physics=True, switch=_stiffness_ref, pressure_only=True,
+        note="the switch sets stiffness_p_ref to the study's reference pressure, as stiffness_exponent's does; each "
+             "test's run takes the exponent at its own I_D0 (design.spec_for_test)"),
     Mechanism(
         "viscous_damping",
         "Viscous dashpot in the normal contact (damping ratio ζ): dissipation that grows with the relative "

@@ -60,6 +60,19 @@ in the baseline, whose ``pair_coeff`` lines are then unchanged):
   559-571).  It is a mean field: the stiffness is set by p′0 and stays while p′ changes in
   shear, unlike Hertz's per-contact stiffening.  m = 0 (the default) leaves the material as it
   is, bit for bit.
+* **An exponent that follows the packing: contact recruitment** (``stiffness_exponent_slope``
+  s > 0): a specimen of relative density I_D runs with the exponent
+
+      m(I_D) = m + s (1 − I_D),   clipped to [0, 1.5]
+
+  so m is the exponent of the densest packing (I_D = 1) and s what the loosest (I_D = 0) adds.
+  A loose packing has room to gain contacts as it is compressed, a dense one has them already:
+  recruitment raises the pressure exponent of the packing's stiffness beyond its contacts'
+  (Goddard 1990, Proc. R. Soc. A 430: 105-131: Hertz's 1/3 → 1/2), and across sands the
+  exponent is the higher the softer the packing (Cho, Dodds & Santamarina 2006, J. Geotech.
+  Geoenviron. Eng. 132: 591-602, β = 0.36 − α/700).  I_D is the state the specimen stands for
+  (a lab test's I_D0; a program's ``sample.target_rd``), fixed before it is prepared: a mean
+  field, like m.  s = 0 (the default) leaves the material as it is, bit for bit.
 """
 from __future__ import annotations
 
@@ -220,9 +233,28 @@ def contact_modulus(material, p0: float) -> float:
     return material.Ec * (p0 / material.stiffness_p_ref) ** m
 
 
+def exponent_at_density(material, rd: float) -> float:
+    """m(I_D) = m + s (1 − I_D), clipped to [0, 1.5] (module docstring: contact recruitment)."""
+    if not math.isfinite(rd):
+        raise ValueError(f"stiffness_exponent_slope needs the specimen's relative density (got {rd})")
+    return min(max(material.stiffness_exponent + material.stiffness_exponent_slope * (1.0 - rd), 0.0), 1.5)
+
+
+def at_density(material, rd: float):
+    """The material with its exponent at relative density I_D = ``rd`` (:func:`exponent_at_density`)
+    and the slope spent; the material itself (the same object) where the slope is 0."""
+    if material.stiffness_exponent_slope == 0:
+        return material
+    return dataclasses.replace(material, stiffness_exponent=exponent_at_density(material, rd),
+                               stiffness_exponent_slope=0.0)
+
+
 def at_pressure(material, p0: float):
     """The material with its contact modulus at p′0 (:func:`contact_modulus`) and the exponent
     spent; the material itself (the same object) where the exponent is 0."""
+    if material.stiffness_exponent_slope != 0:
+        raise ValueError("stiffness_exponent_slope needs the specimen's relative density: resolve it with "
+                         "at_density first")
     if material.stiffness_exponent == 0:
         return material
     return dataclasses.replace(material, Ec=contact_modulus(material, p0), stiffness_exponent=0.0)

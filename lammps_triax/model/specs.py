@@ -39,6 +39,7 @@ class Material:
     # (omitted from the spec's dict at their defaults: the keys and records of every earlier run stay as they were)
     stiffness_exponent: float = field(default=0.0, metadata={"omit_if_default": True})  # m: a specimen at p′0 runs with Ec (p′0/stiffness_p_ref)^m (rough contacts; contact.contact_modulus)
     stiffness_p_ref: float = field(default=200e3, metadata={"omit_if_default": True})   # Pa: the p′0 at which the contact modulus is Ec
+    stiffness_exponent_slope: float = field(default=0.0, metadata={"omit_if_default": True})  # s: a specimen of relative density I_D runs with m + s (1 − I_D) (contact recruitment; contact.exponent_at_density)
 
     def validate(self, prefix: str = "material") -> None:
         check_range(f"{prefix}.Ec", self.Ec, 1e5, 1e12, unit=" Pa", hint=UNIT_HINTS["Pa"])
@@ -53,6 +54,7 @@ class Material:
         check_range(f"{prefix}.contact_damping", self.contact_damping, 0, 2)
         check_range(f"{prefix}.stiffness_exponent", self.stiffness_exponent, 0, 1.5)
         check_range(f"{prefix}.stiffness_p_ref", self.stiffness_p_ref, P_MIN, P_MAX, unit=" Pa", hint=UNIT_HINTS["kPa"])
+        check_range(f"{prefix}.stiffness_exponent_slope", self.stiffness_exponent_slope, 0, 1.5)
         if self.surface_energy > 0 and self.normal_model != "hertz":
             raise SpecError(f"{prefix}.surface_energy = {self.surface_energy} needs normal_model = 'hertz' "
                             "(adhesion is the DMT model, Hertz contact plus a pull-off force)")
@@ -428,9 +430,21 @@ class RunSpec:
 
     def contact_material(self) -> "Material":
         """The material whose contact law this specimen runs with: ``material`` itself, or with
-        the rough-contact extension its modulus at the sample's p′0 (contact.at_pressure)."""
-        from lammps_triax.model.contact import at_pressure
-        return at_pressure(self.material, self.sample.p0)
+        the rough-contact extension its modulus at the sample's p′0 (contact.at_pressure), its
+        exponent first taken at the sample's target_rd where it follows the packing
+        (contact.at_density; :meth:`check` makes sure there is one)."""
+        from lammps_triax.model.contact import at_density, at_pressure
+        m = self.material
+        if m.stiffness_exponent_slope != 0:
+            m = at_density(m, self._exponent_rd())
+        return at_pressure(m, self.sample.p0)
+
+    def _exponent_rd(self) -> float:
+        if self.sample.target_rd is None:
+            raise SpecError(f"material.stiffness_exponent_slope = {self.material.stiffness_exponent_slope:g}: the "
+                            "exponent follows the relative density the specimen stands for, so the run needs "
+                            "sample.target_rd (a discrepancy study takes each test's I_D0)")
+        return self.sample.target_rd
 
     def stage_pressure(self, st) -> float:
         """The confining pressure p′ (Pa) a shear stage's inertial number refers to: a drained
@@ -451,6 +465,8 @@ class RunSpec:
             raise SpecError(f"{prefix or 'run'}.stages: at least one stage is needed")
         if self.stages[0].kind != "compress":
             raise SpecError(f"{prefix or 'run'}.stages[0]: the first stage must be 'compress' (got '{self.stages[0].kind}')")
+        if self.material.stiffness_exponent_slope != 0:
+            self._exponent_rd()
 
     def check(self) -> None:
         """Validate every part as loading a program does (for specs built in Python); raises SpecError."""
