@@ -27,6 +27,8 @@ from lammps_triax.model.contact import at_density, at_pressure, contact_modulus
 from lammps_triax.model.specs import Compress, Drained, Equilibrate, Material, Output, RunSpec, Sample
 from lammps_triax.model.validation import SpecError
 from lammps_triax.runs.runner import run_spec
+from lammps_triax.workflows.batch import density_stand_in
+from lammps_triax.workflows.preparation import compression_spec
 from lammps_triax.workflows.sweep import spec_key
 
 P_REF = 200e3
@@ -137,9 +139,13 @@ def test_a_slope_without_a_relative_density_is_refused_before_it_runs():
     assert "\n" not in str(e.value)
     with pytest.raises(SpecError, match="target_rd"):
         build_plan(s)
-    ok = dataclasses.replace(s, sample=dataclasses.replace(s.sample, target_rd=0.4))
+    # a program's target_rd: the exponent is taken there once, and the specs derived from the run
+    # for its density calibration (which drop target_rd) keep it
+    ok = dataclasses.replace(s, sample=dataclasses.replace(s.sample, target_rd=0.4, mu_prep=None))
     ok.check()
     assert math.isclose(ok.contact_material().Ec, Material().Ec * (50e3 / P_REF) ** (0.5 * 0.6), rel_tol=1e-12)
+    for derived in (compression_spec(ok, 0.1, [50e3]), density_stand_in(ok)):
+        assert derived.sample.target_rd is None and derived.contact_material().Ec == ok.contact_material().Ec
 
 
 def test_the_packing_candidate_switches_it_on_at_the_studys_pressure():

@@ -410,6 +410,12 @@ class RunSpec:
         # a stage with a target inertial number gets its rate here, once, so that every consumer
         # (plan, templates, YADE harness, discrepancy pipeline) reads one resolved `rate`
         object.__setattr__(self, "stages", tuple(self._resolve_rate(st) for st in self.stages))
+        # an exponent that follows the packing is taken at the relative density the specimen
+        # stands for, once: the specs derived from this one (density calibration, stand-ins) drop
+        # target_rd and keep the exponent it gave (contact.at_density)
+        if self.material.stiffness_exponent_slope != 0 and self.sample.target_rd is not None:
+            from lammps_triax.model.contact import at_density
+            object.__setattr__(self, "material", at_density(self.material, self.sample.target_rd))
 
     def with_inertial_number(self, I: float) -> "RunSpec":
         """The same run with every drained, undrained and cyclic stage at target inertial number I."""
@@ -430,21 +436,17 @@ class RunSpec:
 
     def contact_material(self) -> "Material":
         """The material whose contact law this specimen runs with: ``material`` itself, or with
-        the rough-contact extension its modulus at the sample's p′0 (contact.at_pressure), its
-        exponent first taken at the sample's target_rd where it follows the packing
-        (contact.at_density; :meth:`check` makes sure there is one)."""
-        from lammps_triax.model.contact import at_density, at_pressure
-        m = self.material
-        if m.stiffness_exponent_slope != 0:
-            m = at_density(m, self._exponent_rd())
-        return at_pressure(m, self.sample.p0)
+        the rough-contact extension its modulus at the sample's p′0 (contact.at_pressure; an
+        exponent that follows the packing was taken at target_rd when the spec was made)."""
+        from lammps_triax.model.contact import at_pressure
+        self._check_exponent_resolved()
+        return at_pressure(self.material, self.sample.p0)
 
-    def _exponent_rd(self) -> float:
-        if self.sample.target_rd is None:
+    def _check_exponent_resolved(self) -> None:
+        if self.material.stiffness_exponent_slope != 0:
             raise SpecError(f"material.stiffness_exponent_slope = {self.material.stiffness_exponent_slope:g}: the "
                             "exponent follows the relative density the specimen stands for, so the run needs "
                             "sample.target_rd (a discrepancy study takes each test's I_D0)")
-        return self.sample.target_rd
 
     def stage_pressure(self, st) -> float:
         """The confining pressure p′ (Pa) a shear stage's inertial number refers to: a drained
@@ -465,8 +467,7 @@ class RunSpec:
             raise SpecError(f"{prefix or 'run'}.stages: at least one stage is needed")
         if self.stages[0].kind != "compress":
             raise SpecError(f"{prefix or 'run'}.stages[0]: the first stage must be 'compress' (got '{self.stages[0].kind}')")
-        if self.material.stiffness_exponent_slope != 0:
-            self._exponent_rd()
+        self._check_exponent_resolved()
 
     def check(self) -> None:
         """Validate every part as loading a program does (for specs built in Python); raises SpecError."""
