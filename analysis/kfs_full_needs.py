@@ -62,6 +62,17 @@ def candidates_table(x: dict) -> str:
     return "\n".join(lines)
 
 
+def study_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The arguments of :func:`setup_study` (the committed study, where to write and run)."""
+    ap.add_argument("--diagnosis", default="analysis/results/kfs_full/diagnosis.json")
+    ap.add_argument("--measured", default="../shared/kfsdb")
+    ap.add_argument("--baseline", default="programs/diagnose/kfs_full.toml")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--runs-dir", required=True)
+    ap.add_argument("--jobs", type=int, default=2)
+    return ap
+
+
 def setup_study(diagnosis: str, measured: str, baseline: str, out, runs_dir: str, jobs: int,
                 add_mechanisms=()) -> tuple[dict, object, Study]:
     """The committed study's diagnosis, its baseline spec, and a :class:`Study` with its options,
@@ -85,14 +96,8 @@ def setup_study(diagnosis: str, measured: str, baseline: str, out, runs_dir: str
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--diagnosis", default="analysis/results/kfs_full/diagnosis.json")
-    ap.add_argument("--measured", default="../shared/kfsdb")
-    ap.add_argument("--baseline", default="programs/diagnose/kfs_full.toml")
-    ap.add_argument("--out", required=True)
-    ap.add_argument("--runs-dir", required=True)
+    ap = study_arguments(argparse.ArgumentParser(description=__doc__.splitlines()[0]))
     ap.add_argument("--probe-strain", type=float, default=0.01)
-    ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--add-mechanisms", nargs="*", default=[],
                     help="candidates beyond the study's own (their probes are run too)")
     a = ap.parse_args(argv)

@@ -49,7 +49,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "analysis"))
 
-from kfs_full_needs import setup_study  # noqa: E402
+from kfs_full_needs import setup_study, study_arguments  # noqa: E402
 from lammps_triax.discrepancy import mechanisms as M  # noqa: E402
 from lammps_triax.discrepancy.targets import N_TOL, _exponent  # noqa: E402
 from lammps_triax.io import atomic_write_text  # noqa: E402
@@ -98,15 +98,9 @@ def broyden(lin: dict, previous: dict, fit_groups) -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--diagnosis", default="analysis/results/kfs_full/diagnosis.json")
+    ap = study_arguments(argparse.ArgumentParser(description=__doc__.splitlines()[0]))
     ap.add_argument("--needs", default="analysis/results/kfs_full/needs_packing/needs.json")
-    ap.add_argument("--measured", default="../shared/kfsdb")
-    ap.add_argument("--baseline", default="programs/diagnose/kfs_full.toml")
-    ap.add_argument("--out", required=True)
-    ap.add_argument("--runs-dir", required=True)
     ap.add_argument("--strain", type=float, default=0.01)
-    ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--fit", nargs="+", default=list(GROUPS), choices=GROUPS,
                     help="the density groups whose gaps set (Δm, s) (default: all three)")
     ap.add_argument("--broyden", default=None, metavar="PACKING_JSON",

@@ -37,11 +37,13 @@ import pandas as pd
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "analysis"))
 
 from lammps_triax.discrepancy.features import curve_from_history, secant_modulus_MPa, stiffness_exponent  # noqa: E402
 from lammps_triax.model.contact import at_density  # noqa: E402
-from lammps_triax.model.specs import Compress, Drained, Equilibrate, Material, Numerics, Output, RunSpec, Sample  # noqa: E402
+from lammps_triax.model.specs import Material, RunSpec  # noqa: E402
 from lammps_triax.workflows.sweep import run_specs  # noqa: E402
+from stiffness_exponent import E01_STRAIN, P0S_KPA, e01_spec, slug  # noqa: E402  (analysis/stiffness_exponent.py)
 
 #: packings: name -> (preparation friction, the relative density it stands for); the full KFS study's
 #: matched values (analysis/results/kfs_full/diagnosis.json, tests): loose TMD1-5 μ_prep 0.31-0.41 at
@@ -49,8 +51,6 @@ from lammps_triax.workflows.sweep import run_specs  # noqa: E402
 PACKINGS = {"loose": (0.36, 0.21), "dense": (0.035, 0.85)}
 M_ROUGH, SLOPE = 0.4, 1.1     # about what the full study's needs ask for (m 0.57 dense, 1.28 loose)
 P_REF = 200e3
-P0S_KPA = (50.0, 100.0, 200.0, 400.0)
-E01_STRAIN = 0.001
 
 
 def laws() -> dict[str, dict]:
@@ -66,15 +66,7 @@ def laws() -> dict[str, dict]:
 def spec_for(law: str, packing: str, p0_kPa: float, seed: int, n: int, inertial_number: float) -> RunSpec:
     mu_prep, rd = PACKINGS[packing]
     material = at_density(dataclasses.replace(Material(), **laws()[law]), rd)
-    return RunSpec(name=f"{slug(law)}_{packing}_s{seed}_p{p0_kPa:g}", material=material,
-                   sample=Sample(n=n, seed=seed, p0=p0_kPa * 1e3, mu_prep=mu_prep),
-                   stages=(Compress(gain=8.0, max_rate=8.0), Equilibrate(),
-                           Drained(inertial_number=inertial_number, eps_a_end=3 * E01_STRAIN)),
-                   numerics=Numerics(), output=Output(history_every=10))
-
-
-def slug(law: str) -> str:
-    return "".join(c if c.isalnum() else "_" for c in law).strip("_")
+    return e01_spec(f"{slug(law)}_{packing}_s{seed}_p{p0_kPa:g}", material, p0_kPa, seed, n, mu_prep, inertial_number)
 
 
 def main(argv=None) -> int:

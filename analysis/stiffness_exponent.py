@@ -55,8 +55,14 @@ E01_STRAIN = 0.001
 
 
 def spec_for(law: str, p0_kPa: float, seed: int, n: int, mu_prep: float, inertial_number: float) -> RunSpec:
-    material = dataclasses.replace(Material(), **LAWS[law])
-    return RunSpec(name=f"s{seed}_p{p0_kPa:g}", material=material,
+    return e01_spec(f"s{seed}_p{p0_kPa:g}", dataclasses.replace(Material(), **LAWS[law]), p0_kPa, seed, n, mu_prep,
+                    inertial_number)
+
+
+def e01_spec(name: str, material: Material, p0_kPa: float, seed: int, n: int, mu_prep: float,
+             inertial_number: float) -> RunSpec:
+    """A run for E01 at p′0: the suite's fast compression, equilibrate, drained shear to 3 × 0.1 %."""
+    return RunSpec(name=name, material=material,
                    sample=Sample(n=n, seed=seed, p0=p0_kPa * 1e3, mu_prep=mu_prep),
                    stages=(Compress(gain=8.0, max_rate=8.0), Equilibrate(),
                            Drained(inertial_number=inertial_number, eps_a_end=3 * E01_STRAIN)),
