@@ -43,7 +43,7 @@ from lammps_triax.discrepancy.measured import load_measured  # noqa: E402
 from lammps_triax.discrepancy.needs import exponent_value, feature_value, target_needs  # noqa: E402
 from lammps_triax.discrepancy.options import Options  # noqa: E402
 from lammps_triax.discrepancy.study import Study  # noqa: E402
-from lammps_triax.discrepancy.targets import _exponent, needs_lines  # noqa: E402
+from lammps_triax.discrepancy.targets import _exponent, _mean_se, _values, needs_lines  # noqa: E402
 from lammps_triax.io import atomic_write_text  # noqa: E402
 from lammps_triax.model.specs import Material  # noqa: E402
 from lammps_triax.workflows.executor import using  # noqa: E402
@@ -129,9 +129,8 @@ def main(argv=None) -> int:
     check = {}
     for t in probe:
         if t.kind == "drained" and t.id in study_E01:
-            E = [study.table.features("base", t.id, s)["E01_MPa"] for s in study.table.seeds("base", t.id, options.seeds)]
-            check[t.id] = {"E01_probe": float(np.mean(E)), "E01_study": study_E01[t.id],
-                           "rel_diff": float(np.mean(E) / study_E01[t.id] - 1)}
+            E = _mean_se(_values(study, "base", t, options.seeds, "E01_MPa"))[0]
+            check[t.id] = {"E01_probe": E, "E01_study": study_E01[t.id], "rel_diff": E / study_E01[t.id] - 1}
     res = {"source": a.diagnosis, "probe_strain": a.probe_strain, "targets": out, "failures": study.failures,
            "simulations": study.simulations.record(),
            "E01_check": check, "max_abs_rel_diff_E01": max((abs(v["rel_diff"]) for v in check.values()), default=None),

@@ -13,7 +13,7 @@ script takes the study's calibrated model and changes only its exponents:
    Σ_c e_gc/h_c Δu_c = gap_g (the same linear estimate as needs.py, two candidates together);
 3. the calibrated model with m + Δm and s, run for every drained test of the groups at every seed
    of the study, sheared to ``--strain`` (E01 is the secant at 0.1 %), and n per group fitted as
-   the study's targets are (targets._exponent over the seed-mean E01 of each test), beside the
+   the study's targets are (targets.group_exponent: over the seed-mean E01 of each test), beside the
    study's own "after" (its calibrated model's 25 % runs: short runs of a spec give its E01
    exactly, as kfs_full/needs/needs.json ``E01_check`` shows for the baseline).
 
@@ -51,7 +51,7 @@ sys.path.insert(0, str(ROOT / "analysis"))
 
 from kfs_full_needs import setup_study, study_arguments  # noqa: E402
 from lammps_triax.discrepancy import mechanisms as M  # noqa: E402
-from lammps_triax.discrepancy.targets import N_TOL, _exponent  # noqa: E402
+from lammps_triax.discrepancy.targets import N_TOL, group_exponent  # noqa: E402
 from lammps_triax.io import atomic_write_text  # noqa: E402
 from lammps_triax.model.specs import Material  # noqa: E402
 from lammps_triax.workflows.executor import using  # noqa: E402
@@ -77,7 +77,7 @@ def solve(targets: list[dict]) -> dict:
             "predicted_gap_left": [float(v) for v in np.array(b) - np.array(A) @ du]}
 
 
-def broyden(lin: dict, previous: dict, fit_groups) -> dict:
+def broyden(previous: dict, fit_groups) -> dict:
     """A quasi-Newton step from a first check (its packing.json): the probes' matrix A updated by
     Broyden's rank-one rule with what the first values did, J = A + (Δf − A Δx) Δxᵀ / (Δxᵀ Δx)
     (Δx the first (Δm, s), Δf its measured change of n per group against the study's calibrated
@@ -114,9 +114,7 @@ def main(argv=None) -> int:
     all_n = [x for x in needs["targets"] if x["feature"] == "n(E01_MPa)"]
     lin = solve([x for x in all_n if group_of(x) in a.fit])
     if a.broyden:
-        prev = json.loads(Path(a.broyden).read_text())
-        prev["linear_estimate"].setdefault("names", [x["name"] for x in all_n])   # (a first check's, all three)
-        lin = broyden(lin, prev, a.fit)
+        lin = broyden(json.loads(Path(a.broyden).read_text()), a.fit)
     n_targets = [x for x in all_n if group_of(x) in a.run]
     calibrated = Material(**d["calibration"]["spec_material"])
     m_new = calibrated.stiffness_exponent + lin["delta_u"]["stiffness_exponent"]
@@ -134,17 +132,9 @@ def main(argv=None) -> int:
     with using(a.jobs, None, say=print):
         study.simulate(requests)
 
-    def group_n(purpose: str, x: dict) -> tuple[float, float]:
-        p0, E = [], []
-        for i in x["tests"]:
-            vals = [study.table.features(purpose, i, s)["E01_MPa"] for s in study.table.seeds(purpose, i, study.options.seeds)]
-            p0.append(tests[i].p0_kPa)
-            E.append(float(np.mean(vals)) if vals else float("nan"))
-        return _exponent(p0, E)
-
     rows = []
     for x in n_targets:
-        n_new, se_new = group_n("packing", x)
+        n_new, se_new = group_exponent(study, "packing", [tests[i] for i in x["tests"]])
         rows.append({"name": x["name"], "tests": x["tests"], "lab": x["lab"], "before": x["before"],
                      "study_after": x["after"], "study_after_se": x["after_se"], "packing": n_new, "packing_se": se_new,
                      "tolerance": N_TOL, "met": bool(abs(n_new - x["lab"]) <= N_TOL),

@@ -53,19 +53,16 @@ M_ROUGH, SLOPE = 0.4, 1.1     # about what the full study's needs ask for (m 0.5
 P_REF = 200e3
 
 
-def laws() -> dict[str, dict]:
-    """name -> Material changes (the slope's law is resolved per packing in :func:`spec_for`)."""
-    rough = {"stiffness_p_ref": P_REF}
-    out = {"linear Ec 200 MPa (thesis)": {},
-           f"rough contacts m = {M_ROUGH:g}": {**rough, "stiffness_exponent": M_ROUGH},
-           f"rough contacts m = {M_ROUGH:g} + packing slope s = {SLOPE:g}":
-               {**rough, "stiffness_exponent": M_ROUGH, "stiffness_exponent_slope": SLOPE}}
-    return out
+#: contact laws compared: name -> Material changes (the slope's law is taken per packing in :func:`spec_for`)
+LAWS = {"linear Ec 200 MPa (thesis)": {},
+        f"rough contacts m = {M_ROUGH:g}": {"stiffness_p_ref": P_REF, "stiffness_exponent": M_ROUGH},
+        f"rough contacts m = {M_ROUGH:g} + packing slope s = {SLOPE:g}":
+            {"stiffness_p_ref": P_REF, "stiffness_exponent": M_ROUGH, "stiffness_exponent_slope": SLOPE}}
 
 
 def spec_for(law: str, packing: str, p0_kPa: float, seed: int, n: int, inertial_number: float) -> RunSpec:
     mu_prep, rd = PACKINGS[packing]
-    material = at_density(dataclasses.replace(Material(), **laws()[law]), rd)
+    material = at_density(dataclasses.replace(Material(), **LAWS[law]), rd)
     return e01_spec(f"{slug(law)}_{packing}_s{seed}_p{p0_kPa:g}", material, p0_kPa, seed, n, mu_prep, inertial_number)
 
 
@@ -80,7 +77,7 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=2)
     a = ap.parse_args(argv)
     t0 = time.perf_counter()
-    keys = [(law, pk, seed, p0) for law in laws() for pk in PACKINGS for seed in a.seeds for p0 in P0S_KPA]
+    keys = [(law, pk, seed, p0) for law in LAWS for pk in PACKINGS for seed in a.seeds for p0 in P0S_KPA]
     specs = [spec_for(law, pk, p0, seed, a.n, a.inertial_number) for law, pk, seed, p0 in keys]
     results = run_specs(specs, a.runs or a.out / "runs", jobs=a.jobs)
     rows = []
@@ -104,7 +101,7 @@ def main(argv=None) -> int:
                      **{f"E01_{p:g}kPa_MPa": round(float(mean[p]), 1) for p in mean.index},
                      "e0_mean": round(float(g["e0"].mean()), 3), "runs": len(g)})
     fit = pd.DataFrame(fits)
-    lin = fit[fit.law == next(iter(laws()))].set_index("packing")["n"]
+    lin = fit[fit.law == next(iter(LAWS))].set_index("packing")["n"]
     fit["n_interpolated"] = [round(1 - (1 - r.m_run) * (1 - lin[r.packing]), 3) for r in fit.itertuples()]
     fit.to_csv(a.out / "exponents.csv", index=False)
     print(fit.to_string(index=False))

@@ -80,10 +80,17 @@ def _exponent(p0s, Es) -> tuple[float, float]:
     return float(f.n), float(f.n_se)
 
 
+def group_exponent(study, purpose: str, tests, seeds=None) -> tuple[float, float]:
+    """(n, se) of E01 ∝ p′0^n over ``tests`` from each test's seed-mean E01 of its runs ``purpose``."""
+    seeds = seeds or study.options.seeds
+    return _exponent([t.p0_kPa for t in tests],
+                     [_mean_se(_values(study, purpose, t, seeds, "E01_MPa"))[0] for t in tests])
+
+
 def _exponent_target(study, group: str, tests) -> dict:
     p0s = [t.p0_kPa for t in tests]
     lab_n, lab_se = _exponent(p0s, [study.lab_feat[t.id].get("E01_MPa", np.nan) for t in tests])
-    b_n, b_se = _exponent(p0s, [_mean_se(_values(study, "base", t, study.options.seeds, "E01_MPa"))[0] for t in tests])
+    b_n, b_se = group_exponent(study, "base", tests)
     def after(t) -> float:
         purpose, seeds = model_runs(study, t)
         return _mean_se(_values(study, purpose, t, seeds, "E01_MPa"))[0]

@@ -252,9 +252,6 @@ def at_density(material, rd: float):
 def at_pressure(material, p0: float):
     """The material with its contact modulus at p′0 (:func:`contact_modulus`) and the exponent
     spent; the material itself (the same object) where the exponent is 0."""
-    if material.stiffness_exponent_slope != 0:
-        raise ValueError("stiffness_exponent_slope needs the specimen's relative density: resolve it with "
-                         "at_density first")
     if material.stiffness_exponent == 0:
         return material
     return dataclasses.replace(material, Ec=contact_modulus(material, p0), stiffness_exponent=0.0)
