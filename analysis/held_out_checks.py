@@ -1,6 +1,6 @@
 """The per-test held-out check of the LAMMPS hidden-effect tests, case by case.
 
-``tests/test_hidden_effect.py`` (``_check``) asks of each held-out test: a test the baseline misses
+The hidden-effect tests (``tests/hidden_cases.py``, ``check_case``) ask of each held-out test: a test the baseline misses
 beyond the seeds' noise (error before > 2 se of the difference) must improve; one the baseline
 already meets may not get worse beyond that noise.  This study runs the CI cases and cohesion (the
 same draws, runs and options, through ``make_case``) and writes, per held-out test, the errors
@@ -9,7 +9,7 @@ before and after, their noise, which branch of the check applies and whether it 
     python3 analysis/held_out_checks.py --runs runs/hidden --out analysis/results/held_out_checks
 
 writes ``checks.csv`` and ``checks.md``.  Run folders are reused from ``--runs``
-(``LAMMPS_TRIAX_HIDDEN_RUNS`` of the tests, if set there, is the same folder).
+(the tests keep each file's under ``LAMMPS_TRIAX_HIDDEN_RUNS/<test file>`` where that is set).
 """
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ CASES = ("interparticle_friction", "contact_stiffness", "hertz_mindlin", "rollin
 
 
 def rows_of(hidden: str, res: dict) -> list[dict]:
-    from test_hidden_effect import held_out_check
+    from hidden_cases import held_out_check
     out = []
     for tid, v in sorted(res["held_out"]["per_test"].items()):
         before, after = v["error_before"], v["error_after"]
@@ -37,7 +37,7 @@ def rows_of(hidden: str, res: dict) -> list[dict]:
 
 
 def main(argv=None) -> int:
-    import test_hidden_effect as H
+    import hidden_cases as H
     a = case_args(__doc__, "held_out_checks", argv)
     rows = []
     for hidden in CASES:

@@ -11,7 +11,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def case_args(doc: str, name: str, argv=None) -> argparse.Namespace:
-    """--runs (the cases' run folders, shared with the tests' LAMMPS_TRIAX_HIDDEN_RUNS), --work (the
+    """--runs (the cases' run folders, reused where they are there), --work (the
     generated data and studies) and --out (analysis/results/NAME)."""
     ap = argparse.ArgumentParser(description=doc.splitlines()[0])
     ap.add_argument("--runs", type=Path, default=ROOT / "runs" / "hidden")

@@ -5,14 +5,14 @@ its signature is taken over the Hertz probe.  Fitted alone, that signature leave
 of a hidden DMT contact to the other candidates.  ``ranking.rank_mechanisms(switched=...)`` fits it
 as the Hertz switch-on plus adhesion, with two tests (the adhesion adds, and the data take Hertz
 at its switch-on).  This study ranks each LAMMPS hidden-effect case of
-``tests/test_hidden_effect.py`` (the same draws, runs and options, stopped after the ranking) both
+``tests/hidden_cases.py`` (the same draws, runs and options, stopped after the ranking) both
 ways, from the same discrepancy vector, signatures and noise covariance:
 
     python3 analysis/switch_ranking.py --runs runs/hidden --out analysis/results/switch_ranking
 
 writes ``rankings.csv`` (per case and reading: winner, runner-up, every candidate's explained
 fraction; for the switched cohesion its p-values) and ``rankings.md``.  Run folders are reused
-from ``--runs`` (``LAMMPS_TRIAX_HIDDEN_RUNS`` of the tests, if set there, is the same folder).
+from ``--runs`` (the tests keep each file's under ``LAMMPS_TRIAX_HIDDEN_RUNS/<test file>`` where that is set).
 """
 from __future__ import annotations
 
@@ -30,7 +30,7 @@ CASES = ("cohesion", "hertz_mindlin", "contact_stiffness", "interparticle_fricti
 
 
 def case_study(hidden, root: Path, runs: Path):
-    import test_hidden_effect as H
+    import hidden_cases as H
     return H.make_case(hidden, root, runs, figures=False, stop_after="ranking")[1]
 
 

@@ -101,10 +101,12 @@ def execute_notebook(name: str, env: dict, timeout: int = 300):
     return nb
 
 
-#: test files that take the longest (the hidden-effect studies: about half of the suite's time),
-#: collected first so that with ``-n 2 --dist loadfile`` one worker starts them while the other
-#: runs the rest, instead of one starting them last and running on alone
-LONGEST_FIRST = ("test_hidden_effect.py",)
+#: test files that take the longest (the two halves of the hidden-effect cases: most of the suite's
+#: time), collected first so that with ``-n 2 --dist loadfile`` each worker starts one of them
+#: (xdist gives each worker one file, then a second to queue behind it: the third and fourth
+#: files wait for them, so these are short ones) and both end near the same time, instead of
+#: one worker running them in a row while the other idles
+LONGEST_FIRST = ("test_hidden_effect.py", "test_hidden_effect_contact_law.py")
 
 
 def pytest_collection_modifyitems(config, items):

@@ -220,6 +220,54 @@ def test_a_calibration_worse_than_its_start_keeps_the_baseline(tmp_path, monkeyp
     assert g["gain"]["mean"] == 0.0 and g["gain"]["lower95"] == g["gain"]["upper95"] == 0.0 and all(v["error_after"] == v["error_before"] for v in g["per_test"].values())
 
 
+def test_a_winner_the_curves_do_not_confirm_gives_way_to_the_runner_up(tmp_path, monkeypatch):
+    """The ranking is linear; its winner's calibration is the check.  Where no value the winner is
+    tried at beats the baseline (here every evaluation of the winner's, purposes cal<i>, made 0.1
+    worse than the baseline), the ranking's runner-up is calibrated in its place (alt-cal<i>, the
+    honest errors) and becomes the cause; the winner is listed as not confirmed, the report says
+    so, and the simulations counted are those of the path taken."""
+    from lammps_triax.discrepancy import budget as B
+    from lammps_triax.discrepancy.joint import NOT_CONFIRMED
+    from lammps_triax.discrepancy.report import diagnosis, write_report
+    rng = np.random.default_rng(4100 + sorted(DRAWS).index("interparticle_friction"))
+    model = M.get("interparticle_friction").apply(BASE, {"mu": draw("interparticle_friction", rng)}, M.Context())
+    folder = write_measured(tmp_path / "measured", measured_tests(model, DEFS, rng))
+    opts = options(figures=False)
+    study = Study(validate_options(folder, BASE, tmp_path / "out", opts), BASE, tmp_path / "out", opts,
+                  log=lambda *a: None, simulate=fake_run_specs)
+    study.match_densities()
+    study.baseline()
+    study.signatures()
+    r = study.rank()
+    runner_up = next(f for f in r.fits if f.name == r.runner_up)
+    assert r.winner == "interparticle_friction" and runner_up.significant
+    honest = study.error
+
+    def worse(purpose, t, seeds=None):        # the winner's evaluations: worse than the baseline
+        e, se = honest(purpose, t, seeds)
+        return (honest("base", t, seeds)[0] + 0.1, se) if purpose.startswith("cal") else (e, se)
+    monkeypatch.setattr(study, "error", worse)
+    study.calibrate_path()
+    assert [x["mechanisms"] for x in study.rejected] == [[r.winner]] and study.rejected[0]["reason"] == NOT_CONFIRMED
+    assert study.rejected[0]["calibration"]["kept_baseline"]
+    first = study.path[0]["calibration"]
+    assert study.path[0]["mechanisms"][0] == r.runner_up and not first["kept_baseline"]
+    assert all(e["tag"].startswith("alt-cal") for e in first["evaluations"])
+    monkeypatch.setattr(study, "error", honest)
+    study.held_out()
+    res = diagnosis(study)
+    assert res["cause"] == r.runner_up and res["ranking"]["winner"] == r.winner
+    assert any(c["mechanisms"] == [r.winner] and c["reason"] == NOT_CONFIRMED and c["chi2"] is not None
+               for c in res["combinations"])
+    ran = study.simulations.record()
+    assert ran["calibration"]["requested"] == B.path_counts(study)["calibration"] > 0
+    plan = B.study_budget(Study(validate_options(folder, BASE, tmp_path / "plan", opts), BASE, tmp_path / "plan", opts))
+    for g in B.GROUPS:                        # the plan's range holds the path with the runner-up's calibration
+        assert plan.counts[g][0] <= ran[g]["requested"] <= plan.counts[g][1], (g, ran[g], plan.counts[g])
+    write_report(study, res, tmp_path / "report.md", [])
+    assert f"**Not confirmed:** {r.winner}" in (tmp_path / "report.md").read_text()
+
+
 def test_gp_calibration_in_the_study_finds_the_hidden_friction(tmp_path):
     """--calibration gp: the surrogate fits the hidden friction on the calibration tests within its
     budget, never worse than the start, with an interval covering its result and no bound flag."""

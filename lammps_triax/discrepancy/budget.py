@@ -10,7 +10,9 @@ Simulations by purpose, as :mod:`.study` and :mod:`.joint` request them:
     signatures   (candidates + the density nuisance) × tests × signature seeds
     calibration  per mechanism set: evaluations × calibration tests × calibration seeds, with
                  evaluations = the GP budget (default 10 per fitted parameter), or scipy's
-                 maxiter (bounded, one parameter) or maxiter × parameters (Nelder–Mead)
+                 maxiter (bounded, one parameter) or maxiter × parameters (Nelder–Mead); a
+                 first set the curves do not confirm is calibrated once more, as the ranking's
+                 runner-up (:func:`.joint.first_set`), not held out
     held-out     per kept set: held-out tests × seeds
 
 A partial diagnosis (``Options.stop_after``) asks for no calibration and no held-out runs, and,
@@ -18,7 +20,8 @@ stopped after the baseline, for no signatures.
 
 The first three are fixed by the options.  How many sets the data select is not: the plan
 gives the range from none (no significant discrepancy) to ``max_mechanisms`` sets built from
-the candidates with the most fitted parameters.
+the candidates with the most fitted parameters, and the runner-up's calibration in the first
+set's place (the candidate with the most fitted parameters after the first set's).
 
 Cost of one simulation (particle-steps, n × steps): the shear stage's exact length
 ε_end / (ε̇ Δt) (:func:`lammps_triax.lammps.plan.strain_stage_steps`, Δt of its spec), plus the servo
@@ -150,6 +153,13 @@ def largest_path(candidates, max_mechanisms: int) -> list[tuple[tuple[str, ...],
     return sets
 
 
+def largest_alternative(candidates) -> list[tuple[tuple[str, ...], int]]:
+    """The most expensive runner-up calibration in the first set's place (:func:`.joint.first_set`):
+    the candidate with the most fitted parameters after the first set's; none for one candidate."""
+    by_k = sorted(candidates, key=lambda m: -len(get(m).fitted))
+    return [((m,), len(get(m).fitted)) for m in by_k[1:2]]
+
+
 def shares_first_stage(study, spec: RunSpec) -> bool:
     """Whether the runs of ``spec`` end stage 1 as the baseline's of the same test and seed
     (:func:`lammps_triax.runs.reuse.first_stage_key`; e.g. a change of the shearing friction
@@ -208,9 +218,11 @@ def study_budget(study, jobs: Optional[int] = None) -> Budget:
 
     # a partial diagnosis (Options.stop_after) calibrates nothing: no set on its path
     sets = [] if o.stop_after is not None else largest_path(o.mechanisms, o.max_mechanisms)
+    alts = [] if o.stop_after is not None else largest_alternative(o.mechanisms)   # calibrated, not held out
     # re-matching (Options.rematch): at most two lookups per set, at its calibration's start and its fitted values
     least = group_counts(o, tests, [], 0, 0)
-    most = group_counts(o, tests, [k for _, k in sets], len(sets), 2 * len(sets) if o.rematch else 0)
+    most = group_counts(o, tests, [k for _, k in sets + alts], len(sets),
+                        2 * len(sets + alts) if o.rematch else 0)
     b = Budget(jobs=jobs or o.jobs, cautions=list(study.cautions))
     b.counts = {g: [least[g], most[g]] for g in GROUPS}
     a, e = COMPRESS_STEPS
@@ -232,6 +244,8 @@ def study_budget(study, jobs: Optional[int] = None) -> Budget:
         r = s_["compression_reused"]
         cal_ps += s_["evaluations"] * ps(base, cal, o.calibration_seeds, "cal0", r)
         held_ps += ps(base, held, o.seeds, "after", r)
+    for s, k in alts:
+        cal_ps += evaluations(o, k) * ps(base, cal, o.calibration_seeds, "alt-cal0", all(shares[m] for m in s))
     b.particle_steps["calibration"] = [0.0, cal_ps]
     b.particle_steps["held-out"] = [0.0, held_ps]
     return b

@@ -18,7 +18,10 @@ the baseline is kept.  Every parameter outside its plausible range is flagged.  
 mechanism this is the calibration the study always did (same tags, bounds and evaluations).
 
 **The path** (:func:`calibrate_path`): re-rank the residual.  The ranking's winner is
-calibrated and held out first.  Then the *residual* discrepancy of that calibrated model,
+calibrated and held out first, once the curves confirm it (:func:`first_set`: the ranking is
+linear, and a winner that at no value it is tried at fits the calibration tests better than the
+baseline is not confirmed; the ranking's runner-up, where significant, is calibrated in its
+place).  Then the *residual* discrepancy of that calibrated model,
 
     d′_i = (measured_i − seed mean of the calibrated model's runs_i) / σ_d,i(n′),
 
@@ -58,6 +61,8 @@ from lammps_triax.model.validation import SpecError
 
 NOT_ON_PATH = "not calibrated: not on the forward path"
 REJECTED = "calibrated, not kept: its calibration error did not beat the previous set's by twice its noise"
+NOT_CONFIRMED = ("calibrated, not kept: no value tried fitted the calibration tests better than the baseline (the "
+                 "ranking's linear estimate not confirmed by the curves)")
 
 
 def _params(names: Sequence[str]) -> list[tuple[str, Parameter]]:
@@ -280,6 +285,31 @@ def objective_noise(study, a: dict, b: dict) -> float:
     return math.hypot(se(a), se(b))
 
 
+def first_set(study) -> tuple[tuple[str, ...], dict]:
+    """The first set and its calibration: the ranking's winner (run purposes ``cal<i>``), unless
+    its calibration keeps the baseline (no value tried beats it: the linear ranking named a
+    mechanism that the curves do not confirm, e.g. an adhesion whose linear signature mimics a
+    stiffness change) and the ranking's runner-up is significant on its own: then the runner-up
+    is calibrated (``alt-cal<i>``) and, if it beats the baseline, is the first set, the winner
+    going to ``study.rejected``; if it does not either, it goes there and the winner's calibration
+    (the baseline) stands.  One alternative only: each costs a full calibration."""
+    r = study.ranking
+    names = (r.winner,)
+    cal = calibrate(study, names, None, "cal")
+    fit = next((f for f in r.fits if f.name == r.runner_up), None)
+    if not cal.get("kept_baseline") or fit is None or not fit.significant:
+        return names, cal
+    alt = calibrate(study, (r.runner_up,), None, "alt-cal")
+    if alt.get("kept_baseline"):
+        study.rejected.append({"mechanisms": [r.runner_up], "calibration": alt, "reason": NOT_CONFIRMED})
+        study.log(f"  {r.winner} not confirmed by its calibration, nor the runner-up {r.runner_up}: the baseline stands")
+        return names, cal
+    study.rejected.append({"mechanisms": list(names), "calibration": cal, "reason": NOT_CONFIRMED})
+    study.log(f"  {r.winner} not confirmed by its calibration (no value beat the baseline): the runner-up "
+              f"{r.runner_up} takes its place")
+    return (r.runner_up,), alt
+
+
 def calibrate_path(study, max_mechanisms: Optional[int] = None) -> list[dict]:
     """The path of re-ranked residuals (module docstring): {winner} calibrated (purposes ``cal0``...)
     and held out (``after``), then each set the residual asks for (``joint{j}-cal0``...,
@@ -289,13 +319,14 @@ def calibrate_path(study, max_mechanisms: Optional[int] = None) -> list[dict]:
     calibration did not beat the previous one is kept in ``study.rejected``; the last kept set
     is ``study.calibration``, the model."""
     max_mechanisms = max_mechanisms or study.options.max_mechanisms
-    names: tuple[str, ...] = (study.ranking.winner,)
     du: Optional[dict] = None
     start_values: Optional[dict] = None
     study.path, study.rejected = [], []
+    names, cal = first_set(study)
     while True:
         j = len(study.path)
-        cal = calibrate(study, names, du, "cal" if j == 0 else f"joint{j}-cal", start_values)
+        if j:
+            cal = calibrate(study, names, du, f"joint{j}-cal", start_values)
         prev = study.path[-1]["calibration"] if j else None
         if prev is not None and not cal["objective_after"] < prev["objective_after"] - 2 * objective_noise(study, prev, cal):
             study.rejected.append({"mechanisms": list(names), "calibration": cal, "reason": REJECTED,
@@ -347,10 +378,11 @@ def combinations(study) -> list[dict]:
     final = tuple(study.path[-1]["mechanisms"])
     fit_of: dict = {}
     r = study.ranking
-    w = study.path[0]["mechanisms"][0]
-    f = next((x for x in r.fits if x.name == w), None) if r is not None else None
-    if f is not None:
-        fit_of[(w,)] = (1, f.chi2_residual, None)
+    for w in dict.fromkeys((study.path[0]["mechanisms"][0], *(x["mechanisms"][0] for x in study.rejected
+                                                              if x["reason"] == NOT_CONFIRMED))):
+        f = next((x for x in r.fits if x.name == w), None) if r is not None else None   # the ranking's fit
+        if f is not None:
+            fit_of[(w,)] = (1, f.chi2_residual, None)
     for e in study.path:
         for c in (e.get("residual") or {}).get("tried", []):
             fit_of.setdefault(tuple(c["mechanisms"]), (c["k"], c["chi2"], c["ebic"]))

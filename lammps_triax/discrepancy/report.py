@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 
 from lammps_triax.discrepancy.budget import GROUPS, study_budget
-from lammps_triax.discrepancy.joint import combinations, mechanisms_summary, parameter_of
+from lammps_triax.discrepancy.joint import NOT_CONFIRMED, combinations, mechanisms_summary, parameter_of
 from lammps_triax.discrepancy.mechanisms import get
 from lammps_triax.discrepancy.noise import chi2_shares
 from lammps_triax.discrepancy.targets import needs_lines, study_targets, targets_table
@@ -80,7 +80,9 @@ def diagnosis(study) -> dict:
                             for t in study.tests} if study.noise is not None else {},
         "discrepancies": disc.head(60).to_dict("records") if len(disc) else [],
         "ranking": rank,
-        "cause": r.winner if r is not None else None,
+        # the first set on the path: the ranking's winner, or its runner-up where the curves did
+        # not confirm the winner (joint.first_set)
+        "cause": study.path[0]["mechanisms"][0] if study.path else (r.winner if r is not None else None),
         "mechanisms": mechanisms_summary(study),
         "combinations": combinations(study),
         "path": [{"mechanisms": e["mechanisms"], "calibration_error": e["calibration"]["objective_after"],
@@ -291,6 +293,13 @@ def write_report(study, res: dict, path: Path, figs: Sequence[Path]) -> None:
         L += ["**Cautions** (the design, said before any run):", ""] + [f"- {c}" for c in res["cautions"]] + [""]
     r = res["ranking"]
     L += [f"{cause_line(res)} — {r['decision'] if r else ''}", ""]
+    for x in res.get("rejected") or []:        # joint.first_set
+        if x["reason"] == NOT_CONFIRMED:
+            m = x["mechanisms"][0]
+            L += [f"**Not confirmed:** {m} — no value its calibration tried fitted the calibration tests better "
+                  "than the baseline: the ranking's linear estimate is not borne out by the curves"
+                  + (f"; the runner-up {res['cause']} is calibrated in its place." if r and m == r["winner"]
+                     else f", so it did not take the place of {res['cause']}, whose calibration keeps the baseline."), ""]
     if res["gain"] is not None:
         g, gg = res["held_out"], res["gain"]
         L += [f"**Held-out gain:** {_pct(gg['mean'])} (95 % interval {_pct(gg['lower95'])} … {_pct(gg['upper95'])}, "
