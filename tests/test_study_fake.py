@@ -195,16 +195,22 @@ def test_measured_data_errors_are_one_line(tmp_path):
         load_measured(tmp_path / "empty")
 
 
-def test_a_calibration_worse_than_its_start_keeps_the_baseline(tmp_path, monkeypatch):
-    """Never worse than the start on its own objective: when no evaluation beats the baseline's
-    calibration error, the baseline stands, the held-out gain is 0 and the report says so."""
-    rng = np.random.default_rng(4242)
-    folder = write_measured(tmp_path / "measured", measured_tests(BASE, DEFS, rng))
+def prepared_study(tmp_path, model, rng):
+    """A study of data from ``model`` (the fake simulator), its densities matched and its baseline
+    run: (the study, the measured folder)."""
+    folder = write_measured(tmp_path / "measured", measured_tests(model, DEFS, rng))
     opts = options(figures=False)
     study = Study(validate_options(folder, BASE, tmp_path / "out", opts), BASE, tmp_path / "out", opts,
                   log=lambda *a: None, simulate=fake_run_specs)
     study.match_densities()
     study.baseline()
+    return study, folder
+
+
+def test_a_calibration_worse_than_its_start_keeps_the_baseline(tmp_path, monkeypatch):
+    """Never worse than the start on its own objective: when no evaluation beats the baseline's
+    calibration error, the baseline stands, the held-out gain is 0 and the report says so."""
+    study, _ = prepared_study(tmp_path, BASE, np.random.default_rng(4242))
     honest = study.error
 
     def worse(purpose, t, seeds=None):        # every calibration evaluation 0.1 worse than the baseline
@@ -231,12 +237,8 @@ def test_a_winner_the_curves_do_not_confirm_gives_way_to_the_runner_up(tmp_path,
     from lammps_triax.discrepancy.report import diagnosis, write_report
     rng = np.random.default_rng(4100 + sorted(DRAWS).index("interparticle_friction"))
     model = M.get("interparticle_friction").apply(BASE, {"mu": draw("interparticle_friction", rng)}, M.Context())
-    folder = write_measured(tmp_path / "measured", measured_tests(model, DEFS, rng))
+    study, folder = prepared_study(tmp_path, model, rng)
     opts = options(figures=False)
-    study = Study(validate_options(folder, BASE, tmp_path / "out", opts), BASE, tmp_path / "out", opts,
-                  log=lambda *a: None, simulate=fake_run_specs)
-    study.match_densities()
-    study.baseline()
     study.signatures()
     r = study.rank()
     runner_up = next(f for f in r.fits if f.name == r.runner_up)
