@@ -65,6 +65,7 @@ def timing(runs: Path) -> pd.DataFrame:
 
 def cases(work: Path, runs: Path) -> pd.DataFrame:
     import hidden_cases as H
+    from lammps_triax.discrepancy.joint import NOT_CONFIRMED
     rows = []
     for design, cal in DESIGNS.items():
         for hidden in (None, *H.CI):
@@ -75,7 +76,7 @@ def cases(work: Path, runs: Path) -> pd.DataFrame:
                          "score": round(rk["scores"].get(rk["winner"], float("nan")), 3) if rk["winner"] else "",
                          "runner_up": rk["runner_up"] or "", "cause": res["cause"] or "none",
                          "not_confirmed": ", ".join(x["mechanisms"][0] for x in res["rejected"]
-                                                    if x["reason"].startswith("calibrated, not kept: no value")),
+                                                    if x["reason"] == NOT_CONFIRMED),
                          "fitted": "" if c is None else ", ".join(f"{k} {v:.4g}" for k, v in c["fitted"].items()),
                          "cal_error": "" if c is None else f"{c['objective_before']:.4f} -> {c['objective_after']:.4f}",
                          "gain": "" if g is None else round(g["mean"], 3),

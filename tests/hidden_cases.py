@@ -190,6 +190,12 @@ class Cases:
         return self.done[hidden]
 
 
+@pytest.fixture(scope="module")
+def cases(request, tmp_path_factory) -> Cases:
+    """The cases of the requesting test file (imported there): a runs folder of its own."""
+    return Cases(tmp_path_factory.mktemp("hidden"), tag=Path(request.module.__file__).stem)
+
+
 def verdict(res: dict, hidden) -> list[str]:
     return check_verdict(res, hidden, MIN_GAIN)
 

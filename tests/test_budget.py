@@ -88,6 +88,16 @@ def test_the_friction_paths_counts_by_hand(studies):
     assert ran["held-out"]["requested"] == 6 * len(study.path)
 
 
+def test_the_plan_counts_the_runner_ups_calibration_by_hand(tmp_path):
+    """With one mechanism allowed, the most a study calibrates is the winner and, where the curves
+    do not confirm it (joint.first_set), the runner-up in its place: 2 calibrations × 4
+    evaluations (calibration_budget) × 2 calibration tests × 2 calibration seeds = 32; held out
+    once: 2 tests × 3 seeds = 6."""
+    folder = write_measured(tmp_path / "m", measured_tests(BASE, DEFS, np.random.default_rng(4301)))
+    p = B.study_budget(Study(load_measured(folder), BASE, tmp_path / "o", options(max_mechanisms=1)))
+    assert p.counts["calibration"] == [0, 2 * 4 * 2 * 2] and p.counts["held-out"] == [0, 2 * 3]
+
+
 @pytest.mark.parametrize("p0", [50e3, 400e3])
 def test_shear_steps_at_one_inertial_number_by_hand(p0):
     """At inertial number I the rate is I / (d50 √(ρ/p′0)), so the shear stage lasts

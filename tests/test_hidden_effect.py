@@ -8,16 +8,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from hidden_cases import (CANDIDATES, EPS, FILES, GRID, MIN_GAIN, PAIR_KNOWN, PAIRS, PROGRAM, SLOW, Cases,
+from hidden_cases import (CANDIDATES, EPS, FILES, GRID, MIN_GAIN, PAIR_KNOWN, PAIRS, PROGRAM, SLOW, cases,  # noqa: F401 (cases: the fixture)
                           check_case, constant_answer_check, held_out_check, options)
 from verdicts import verdict_set
 
 HERE = FILES[Path(__file__).name]
-
-
-@pytest.fixture(scope="module")
-def cases(tmp_path_factory):
-    return Cases(tmp_path_factory.mktemp("hidden"), tag=Path(__file__).stem)
 
 
 def test_held_out_check_has_two_branches():

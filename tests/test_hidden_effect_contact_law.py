@@ -8,14 +8,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from hidden_cases import FILES, Cases, check_case, constant_answer_check
+from hidden_cases import FILES, cases, check_case, constant_answer_check  # noqa: F401 (cases: the fixture)
 
 HERE = FILES[Path(__file__).name]
-
-
-@pytest.fixture(scope="module")
-def cases(tmp_path_factory):
-    return Cases(tmp_path_factory.mktemp("hidden"), tag=Path(__file__).stem)
 
 
 @pytest.mark.parametrize("hidden", HERE)

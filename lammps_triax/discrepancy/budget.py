@@ -142,12 +142,15 @@ class Budget:
         return "\n".join(lines)
 
 
+def _most_fitted_first(candidates) -> list[str]:
+    return sorted(candidates, key=lambda m: -len(get(m).fitted))
+
+
 def largest_path(candidates, max_mechanisms: int) -> list[tuple[tuple[str, ...], int]]:
     """The sets of the most expensive path: the candidates with the most fitted parameters added
     one by one, each set with its number of fitted parameters."""
-    by_k = sorted(candidates, key=lambda m: -len(get(m).fitted))
     sets, names = [], ()
-    for m in by_k[:max_mechanisms]:
+    for m in _most_fitted_first(candidates)[:max_mechanisms]:
         names = names + (m,)
         sets.append((names, sum(len(get(n).fitted) for n in names)))
     return sets
@@ -156,8 +159,7 @@ def largest_path(candidates, max_mechanisms: int) -> list[tuple[tuple[str, ...],
 def largest_alternative(candidates) -> list[tuple[tuple[str, ...], int]]:
     """The most expensive runner-up calibration in the first set's place (:func:`.joint.first_set`):
     the candidate with the most fitted parameters after the first set's; none for one candidate."""
-    by_k = sorted(candidates, key=lambda m: -len(get(m).fitted))
-    return [((m,), len(get(m).fitted)) for m in by_k[1:2]]
+    return [((m,), len(get(m).fitted)) for m in _most_fitted_first(candidates)[1:2]]
 
 
 def shares_first_stage(study, spec: RunSpec) -> bool:
